@@ -1,0 +1,56 @@
+"""VolFMaps core: volumetric functional maps on plain NumPy/SciPy arrays (no Blender).
+
+Public API (stable names other tools rely on):
+
+- meshes: :class:`TriMesh`, :class:`TetMesh`, :func:`read_mesh`, :func:`write_mesh`
+- tetrahedralisation: :func:`tetrahedralize` -> ``(TetMesh, SurfaceEmbedding)``
+- operators: :func:`laplacian` -> ``(stiffness, mass)``
+- bases: :func:`eigen_basis`, :func:`cmh_basis`, :func:`orthoprods_basis` -> :class:`Basis`
+- errors: every error meant for the user is a :class:`VolFMapsError`
+"""
+
+from .basis import Basis, cmh_basis, eigen_basis, lbo_basis, orthoprods_basis
+from .eigen import EigenResult, eigensolve
+from .errors import (
+    Cancelled,
+    MeshError,
+    MeshFormatError,
+    SolverError,
+    TetrahedralizationError,
+    VolFMapsError,
+)
+from .io import read_mesh, read_surface, read_volume, write_mesh
+from .mesh import Boundary, TetMesh, TriMesh
+from .operators import laplacian
+from .tetrahedralize import PRESETS, SurfaceEmbedding, embed_surface, tet_quality, tetrahedralize
+
+__version__ = "0.1.0"
+
+__all__ = [
+    "Basis",
+    "Boundary",
+    "Cancelled",
+    "EigenResult",
+    "MeshError",
+    "MeshFormatError",
+    "PRESETS",
+    "SolverError",
+    "SurfaceEmbedding",
+    "TetMesh",
+    "TetrahedralizationError",
+    "TriMesh",
+    "VolFMapsError",
+    "cmh_basis",
+    "eigen_basis",
+    "eigensolve",
+    "embed_surface",
+    "laplacian",
+    "lbo_basis",
+    "orthoprods_basis",
+    "read_mesh",
+    "read_surface",
+    "read_volume",
+    "tet_quality",
+    "tetrahedralize",
+    "write_mesh",
+]

@@ -1,0 +1,318 @@
+"""The k smallest eigenpairs of the generalised problem ``S phi = lambda A phi``.
+
+Three methods, one contract (eigenvalues ascending, eigenvectors A-orthonormal, deterministic signs,
+exact indicator functions for the null space of a mesh with several components):
+
+``"dense"``
+    LAPACK ``eigh`` on the dense matrices; used for small meshes (``n <= 2000``).
+``"lanczos"`` (default above that)
+    Shift-invert implicitly restarted Lanczos (ARPACK) on OUR factorisation of ``S - sigma A``:
+    SuperLU in symmetric mode (minimum-degree ordering on ``A + A^T``, no pivoting), which has less
+    than half the fill of scipy's default COLAMD ordering on tet meshes, so both the factorisation
+    and each of the several hundred solves are 2-3x faster. See ``docs/eigensolver.md``.
+``"eigsh"``
+    The plain ``scipy.sparse.linalg.eigsh(S, k, M=A, sigma=sigma)`` baseline (ARPACK + SuperLU).
+
+All of them run with an explicit BLAS thread count (threadpoolctl, when installed): several OpenBLAS
+threads on the one-vector-at-a-time ARPACK path slow it down (measured in ``docs/eigensolver.md``).
+"""
+
+from __future__ import annotations
+
+import os
+from contextlib import nullcontext
+from dataclasses import dataclass
+
+import numpy as np
+import scipy.linalg as la
+import scipy.sparse as sp
+import scipy.sparse.linalg as spla
+from scipy.sparse.csgraph import connected_components
+
+from .errors import SolverError
+from .progress import CancelFlag, ProgressCallback, Reporter
+
+__all__ = ["eigensolve", "EigenResult", "component_labels", "blas_threads"]
+
+DENSE_LIMIT = 2000
+
+
+@dataclass(frozen=True)
+class EigenResult:
+    """Eigenpairs and how they were obtained.
+
+    Attributes
+    ----------
+    evals : (k,) float ndarray
+        Ascending eigenvalues.
+    evecs : (n, k) float ndarray
+        A-orthonormal eigenvectors.
+    method : str
+        The method that produced them.
+    info : dict
+        Solver statistics (cycles, residuals, timings).
+    """
+
+    evals: np.ndarray
+    evecs: np.ndarray
+    method: str
+    info: dict
+
+
+def blas_threads(n: int | None):
+    """Context manager limiting BLAS/OpenMP threads to ``n`` (no-op without threadpoolctl)."""
+    if n is None:
+        return nullcontext()
+    try:
+        from threadpoolctl import threadpool_limits
+    except ImportError:  # pragma: no cover - threadpoolctl ships with the add-on
+        return nullcontext()
+    return threadpool_limits(limits=int(n))
+
+
+def component_labels(S: sp.spmatrix) -> tuple[int, np.ndarray]:
+    """Connected components of the sparsity graph of ``S`` (explicit zeros count as edges).
+
+    Parameters
+    ----------
+    S : (n, n) sparse matrix
+
+    Returns
+    -------
+    n_components : int
+    labels : (n,) int ndarray
+        Component of each vertex, numbered in order of their lowest vertex.
+    """
+    S = sp.csr_matrix(S)
+    pattern = sp.csr_matrix((np.ones_like(S.data), S.indices, S.indptr), shape=S.shape)
+    return connected_components(pattern, directed=False)
+
+
+def _default_sigma(S: sp.spmatrix, A: sp.spmatrix) -> float:
+    """A negative shift, small against the spectrum, so ``S - sigma A`` is positive definite."""
+    ratio = S.diagonal() / np.maximum(A.diagonal(), 1e-300)
+    return -1e-5 * float(np.max(ratio))
+
+
+def _symmetric_lu(M: sp.spmatrix):
+    """SuperLU of a symmetric positive definite matrix: symmetric ordering, no pivoting."""
+    try:
+        return spla.splu(
+            sp.csc_matrix(M),
+            permc_spec="MMD_AT_PLUS_A",
+            diag_pivot_thresh=0.0,
+            options={"SymmetricMode": True},
+        )
+    except RuntimeError as exc:
+        raise SolverError(
+            f"could not factorise S - sigma*A ({exc}); the operator is singular, which means a "
+            "degenerate mesh (check_elements() finds it) or a shift equal to an eigenvalue"
+        ) from None
+
+
+class _MassOps:
+    """A-inner products, fast when the mass is diagonal (lumped)."""
+
+    def __init__(self, A: sp.spmatrix):
+        self.A = sp.csr_matrix(A)
+        off = self.A - sp.diags(self.A.diagonal())
+        self.diagonal = self.A.diagonal() if off.count_nonzero() == 0 else None
+
+    def apply(self, X: np.ndarray) -> np.ndarray:
+        if self.diagonal is not None:
+            return X * self.diagonal[:, None]
+        return self.A @ X
+
+    def normalize(self, X: np.ndarray) -> np.ndarray:
+        """Scale each column to unit A-norm."""
+        return X / np.sqrt(np.einsum("ij,ij->j", X, self.apply(X)))
+
+    def orthonormalize(self, X: np.ndarray, against: np.ndarray | None = None) -> np.ndarray:
+        """A-orthonormal basis of span(X) minus span(against).
+
+        Columns are A-normalised first, projected out of ``against`` twice (classical
+        Gram-Schmidt), then orthonormalised by SVQB; directions that were (numerically) inside
+        ``span(against)`` or dependent are dropped.
+        """
+        X = X / np.sqrt(np.maximum(np.einsum("ij,ij->j", X, self.apply(X)), 1e-300))
+        if against is not None and against.shape[1]:
+            for _ in range(2):
+                X = X - against @ (against.T @ self.apply(X))
+        G = X.T @ self.apply(X)
+        d, U = la.eigh(0.5 * (G + G.T))
+        keep = d > 1e-10
+        X = X @ (U[:, keep] / np.sqrt(d[keep]))
+        if against is not None and against.shape[1]:
+            X = X - against @ (against.T @ self.apply(X))
+        G = X.T @ self.apply(X)
+        d, U = la.eigh(0.5 * (G + G.T))
+        return X @ (U / np.sqrt(np.maximum(d, 1e-300)))
+
+
+def _sign_normalize(evecs: np.ndarray) -> np.ndarray:
+    """Flip each column so that its entry of largest magnitude is positive."""
+    idx = np.argmax(np.abs(evecs), axis=0)
+    signs = np.sign(evecs[idx, np.arange(evecs.shape[1])])
+    signs[signs == 0] = 1.0
+    return evecs * signs
+
+
+def _apply_null_space(
+    evals: np.ndarray, evecs: np.ndarray, labels: np.ndarray, n_comp: int, mass: _MassOps
+) -> tuple[np.ndarray, np.ndarray]:
+    """Replace the first ``n_comp`` eigenpairs by exact, normalised component indicators."""
+    c = min(n_comp, evecs.shape[1])
+    E = np.zeros((evecs.shape[0], n_comp))
+    E[np.arange(evecs.shape[0]), labels] = 1.0
+    norms = np.sqrt(np.einsum("ij,ij->j", E, mass.apply(E)))
+    E /= norms
+    rest = evecs[:, c:]
+    rest = rest - E @ (E.T @ mass.apply(rest))
+    evecs = np.column_stack([E[:, :c], rest])
+    evals = np.concatenate([np.zeros(c), evals[c:]])
+    return evals, evecs
+
+
+def eigensolve(
+    S: sp.spmatrix,
+    A: sp.spmatrix,
+    k: int,
+    *,
+    method: str = "auto",
+    sigma: float | None = None,
+    tol: float = 1e-9,
+    max_cycles: int = 40,
+    threads: int | None = None,
+    seed: int = 0,
+    progress: ProgressCallback | None = None,
+    cancel: CancelFlag = None,
+) -> EigenResult:
+    """The ``k`` smallest eigenpairs of ``S phi = lambda A phi``.
+
+    Parameters
+    ----------
+    S : (n, n) sparse matrix
+        Symmetric positive semidefinite stiffness.
+    A : (n, n) sparse matrix
+        Symmetric positive definite mass (lumped or consistent).
+    k : int
+        Number of eigenpairs, ``1 <= k < n``.
+    method : {"auto", "dense", "lanczos", "eigsh"}
+        See the module documentation; ``"auto"`` is dense up to 2000 vertices, lanczos above.
+    sigma : float, optional
+        Shift for shift-invert; by default a small negative number relative to the spectrum.
+    tol : float
+        Relative residual ``||S x - lambda A x|| / (||S x|| + |lambda| ||A x||)`` to reach.
+    max_cycles : int
+        ARPACK iterations allowed, in units of ``n``, before giving up with :class:`SolverError`.
+    threads : int, optional
+        BLAS threads; default: all cores for dense, 1 for the Lanczos methods.
+    seed : int
+        Seed of the random start vector (results do not depend on it beyond round-off).
+    progress, cancel
+        See :mod:`core.progress`.
+
+    Returns
+    -------
+    EigenResult
+    """
+    report = Reporter(progress, cancel)
+    S = sp.csr_matrix(S, dtype=np.float64)
+    A = sp.csr_matrix(A, dtype=np.float64)
+    n = S.shape[0]
+    if S.shape != (n, n) or A.shape != (n, n):
+        raise SolverError(f"S and A must be square and of the same size, got {S.shape} and {A.shape}")
+    k = int(k)
+    if not 1 <= k < n:
+        raise SolverError(
+            f"asked for {k} eigenpairs of a {n}-vertex operator; k must be between 1 and {n - 1}: "
+            "use a smaller k or a finer mesh"
+        )
+    if not (np.isfinite(S.data).all() and np.isfinite(A.data).all()):
+        raise SolverError("the operator has NaN or infinite entries: check the mesh for degenerate elements")
+    if (A.diagonal() <= 0).any():
+        raise SolverError(
+            f"{int((A.diagonal() <= 0).sum())} vertices have zero mass (they belong to no element); "
+            "remove unreferenced vertices first"
+        )
+    if method == "auto":
+        method = "dense" if n <= DENSE_LIMIT else "lanczos"
+    if method not in ("dense", "lanczos", "eigsh"):
+        raise SolverError(f"method must be 'auto', 'dense', 'lanczos' or 'eigsh', got {method!r}")
+    if threads is None:
+        threads = (os.cpu_count() or 1) if method == "dense" else 1
+    if sigma is None:
+        sigma = _default_sigma(S, A)
+    mass = _MassOps(A)
+    n_comp, labels = component_labels(S)
+
+    report(0.0, f"eigen-solve: {k} eigenpairs of {n} vertices ({method})")
+    with blas_threads(threads):
+        if method == "dense":
+            evals, evecs = la.eigh(S.toarray(), A.toarray(), subset_by_index=[0, k - 1])
+            info: dict = {}
+        elif method == "eigsh":
+            try:
+                evals, evecs = spla.eigsh(S, k, M=A, sigma=sigma, which="LM")
+            except spla.ArpackNoConvergence as exc:
+                raise SolverError(f"ARPACK did not converge: {exc}; try method='lanczos'") from None
+            info = {}
+            evecs = mass.normalize(evecs[:, np.argsort(evals)])
+            evals = np.sort(evals)
+        else:
+            evals, evecs, info = _arpack_shift_invert(
+                S, mass, k, sigma, tol, max_cycles, seed, report
+            )
+    order = np.argsort(evals, kind="stable")
+    evals, evecs = evals[order], evecs[:, order]
+    evals, evecs = _apply_null_space(evals, evecs, labels, n_comp, mass)
+    evecs = _sign_normalize(evecs)
+    info.update(n_components=int(n_comp), sigma=float(sigma), threads=threads)
+    report(1.0, "eigen-solve done")
+    return EigenResult(np.ascontiguousarray(evals), np.ascontiguousarray(evecs), method, info)
+
+
+def _arpack_shift_invert(
+    S: sp.csr_matrix,
+    mass: _MassOps,
+    k: int,
+    sigma: float,
+    tol: float,
+    max_cycles: int,
+    seed: int,
+    report: Reporter,
+) -> tuple[np.ndarray, np.ndarray, dict]:
+    """ARPACK (implicitly restarted Lanczos) in shift-invert mode on our own factorisation.
+
+    Same algorithm as ``eigsh(S, k, M=A, sigma=sigma)``, but the factorisation of
+    ``S - sigma A`` is SuperLU in symmetric mode with a minimum-degree ordering of ``A + A^T``
+    (less than half the fill of scipy's default COLAMD on tet meshes, so factorising and every
+    solve are faster), and the start vector is seeded.
+    """
+    n = S.shape[0]
+    report(0.02, "factorising S - sigma*A")
+    lu = _symmetric_lu(S - sigma * mass.A)
+    report(0.2, "Lanczos iterations")
+    calls = [0]
+
+    def solve(x: np.ndarray) -> np.ndarray:
+        calls[0] += 1
+        if calls[0] % 64 == 0:
+            report.check()
+        return lu.solve(x)
+
+    op = spla.LinearOperator((n, n), matvec=solve, dtype=np.float64)
+    v0 = np.random.default_rng(seed).standard_normal(n)
+    try:
+        evals, evecs = spla.eigsh(
+            S, k, M=mass.A, sigma=sigma, which="LM", OPinv=op, v0=v0,
+            tol=tol * 1e-3, maxiter=max(max_cycles, 1) * n,
+        )
+    except spla.ArpackNoConvergence as exc:
+        raise SolverError(
+            f"the eigen-solver did not converge ({exc}); the mesh may have very badly shaped "
+            "elements: re-tetrahedralise with a finer preset, or ask for fewer eigenpairs"
+        ) from None
+    info = {"solves": calls[0], "fill": int(lu.L.nnz + lu.U.nnz)}
+    order = np.argsort(evals)
+    return evals[order], mass.normalize(evecs[:, order]), info

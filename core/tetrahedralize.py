@@ -1,0 +1,367 @@
+"""Tetrahedralisation of surfaces with fTetWild (pytetwild), and the embedding of the input surface.
+
+fTetWild's output boundary is NOT the input surface (it lies within the envelope ``epsilon`` of it
+and has other vertices), so :func:`tetrahedralize` also returns a :class:`SurfaceEmbedding`: for
+every input surface vertex, the boundary face of the tet mesh nearest to it, that face's tet and
+the barycentric weights of the closest point. Any function on the tet vertices can then be
+evaluated on the ORIGINAL surface vertices.
+"""
+
+from __future__ import annotations
+
+import os
+import sys
+import tempfile
+import threading
+import time
+import types
+from dataclasses import dataclass
+
+import numpy as np
+import scipy.sparse as sp
+from scipy.spatial import cKDTree
+
+from .errors import MeshError, TetrahedralizationError
+from .mesh import TetMesh, TriMesh
+from .progress import CancelFlag, ProgressCallback, Reporter
+
+__all__ = [
+    "PRESETS",
+    "SurfaceEmbedding",
+    "tetrahedralize",
+    "embed_surface",
+    "closest_points_on_triangles",
+    "tet_quality",
+]
+
+#: fTetWild parameter presets. ``edge_length_fac`` is relative to the bounding-box diagonal,
+#: ``epsilon`` the envelope relative to it; see ``docs/tetrahedralization.md`` for timings.
+PRESETS: dict[str, dict] = {
+    "draft": dict(edge_length_fac=0.05, epsilon=3e-3, stop_energy=50.0, num_opt_iter=5),
+    "balanced": dict(edge_length_fac=0.03, epsilon=2e-3, stop_energy=50.0, num_opt_iter=10),
+    "fine": dict(edge_length_fac=0.02, epsilon=1e-3, stop_energy=20.0, num_opt_iter=20),
+}
+
+_FTETWILD_KEYS = {
+    "edge_length_fac", "edge_length_abs", "optimize", "simplify", "epsilon", "stop_energy",
+    "coarsen", "num_threads", "num_opt_iter", "disable_filtering",
+}
+_LOCK = threading.Lock()
+
+
+def _import_pytetwild():
+    """Import pytetwild without pyvista (pytetwild >= 0.3 imports it only to register an accessor)."""
+    if "pytetwild" in sys.modules:
+        return sys.modules["pytetwild"]
+    stub = None
+    try:
+        import pyvista  # noqa: F401
+    except ImportError:
+        stub = types.ModuleType("pyvista")
+        sys.modules["pyvista"] = stub
+    try:
+        import pytetwild
+    except ImportError as exc:
+        raise TetrahedralizationError(
+            f"pytetwild is not installed ({exc}); install it with 'pip install pytetwild' "
+            "(the Blender extension bundles it)"
+        ) from None
+    finally:
+        if stub is not None and sys.modules.get("pyvista") is stub:
+            del sys.modules["pyvista"]
+    return pytetwild
+
+
+@dataclass(frozen=True, eq=False)
+class SurfaceEmbedding:
+    """Where each vertex of an input surface lies on a tet mesh's boundary.
+
+    Attributes
+    ----------
+    face : (ns,) int ndarray
+        Index into ``tet_mesh.boundary.faces`` of the face nearest to each surface vertex.
+    tet : (ns,) int ndarray
+        The tet that face belongs to.
+    vertex_ids : (ns, 3) int ndarray
+        The face's three tet-mesh vertex indices.
+    weights : (ns, 3) float ndarray
+        Barycentric weights of the closest point in that face (non-negative, sum to 1).
+    distance : (ns,) float ndarray
+        Distance from the surface vertex to its closest point.
+    n_tet_vertices : int
+    """
+
+    face: np.ndarray
+    tet: np.ndarray
+    vertex_ids: np.ndarray
+    weights: np.ndarray
+    distance: np.ndarray
+    n_tet_vertices: int
+
+    @property
+    def matrix(self) -> sp.csr_matrix:
+        """(ns, n_tet_vertices) sparse interpolation matrix (three weights per row)."""
+        ns = len(self.face)
+        rows = np.repeat(np.arange(ns), 3)
+        return sp.csr_matrix(
+            (self.weights.ravel(), (rows, self.vertex_ids.ravel())), shape=(ns, self.n_tet_vertices)
+        )
+
+    def interpolate(self, values: np.ndarray) -> np.ndarray:
+        """Evaluate functions on the tet vertices at the surface vertices.
+
+        Parameters
+        ----------
+        values : (n_tet_vertices,) or (n_tet_vertices, c) ndarray
+
+        Returns
+        -------
+        (ns,) or (ns, c) ndarray
+        """
+        values = np.asarray(values)
+        if values.shape[0] != self.n_tet_vertices:
+            raise MeshError(
+                f"values have {values.shape[0]} rows but the tet mesh has {self.n_tet_vertices} vertices"
+            )
+        w = self.weights if values.ndim == 1 else self.weights[..., None]
+        return np.sum(values[self.vertex_ids] * w, axis=1)
+
+
+def closest_points_on_triangles(
+    points: np.ndarray, a: np.ndarray, b: np.ndarray, c: np.ndarray
+) -> tuple[np.ndarray, np.ndarray]:
+    """Closest point of each triangle to each point (Ericson, vectorised over rows).
+
+    Parameters
+    ----------
+    points, a, b, c : (m, 3) float ndarray
+        Row i: a point and a triangle.
+
+    Returns
+    -------
+    weights : (m, 3) float ndarray
+        Barycentric weights of the closest points.
+    dist2 : (m,) float ndarray
+        Squared distances.
+    """
+    ab, ac, ap = b - a, c - a, points - a
+    d1, d2 = np.einsum("ij,ij->i", ab, ap), np.einsum("ij,ij->i", ac, ap)
+    bp = points - b
+    d3, d4 = np.einsum("ij,ij->i", ab, bp), np.einsum("ij,ij->i", ac, bp)
+    cp = points - c
+    d5, d6 = np.einsum("ij,ij->i", ab, cp), np.einsum("ij,ij->i", ac, cp)
+    va = d3 * d6 - d5 * d4
+    vb = d5 * d2 - d1 * d6
+    vc = d1 * d4 - d3 * d2
+    m = len(points)
+    w = np.empty((m, 3))
+    denom = va + vb + vc
+    with np.errstate(divide="ignore", invalid="ignore"):
+        v = vb / denom
+        wgt = vc / denom
+        w[:] = np.column_stack([1 - v - wgt, v, wgt])  # interior by default
+        done = np.zeros(m, bool)
+
+        def put(mask, weights):
+            nonlocal done
+            mask = mask & ~done
+            w[mask] = weights[mask] if weights.ndim == 2 else weights
+            done |= mask
+
+        one = np.ones(m)
+        zero = np.zeros(m)
+        put((d1 <= 0) & (d2 <= 0), np.column_stack([one, zero, zero]))
+        put((d3 >= 0) & (d4 <= d3), np.column_stack([zero, one, zero]))
+        put((d6 >= 0) & (d5 <= d6), np.column_stack([zero, zero, one]))
+        t = d1 / (d1 - d3)
+        put((vc <= 0) & (d1 >= 0) & (d3 <= 0), np.column_stack([1 - t, t, zero]))
+        t = d2 / (d2 - d6)
+        put((vb <= 0) & (d2 >= 0) & (d6 <= 0), np.column_stack([1 - t, zero, t]))
+        t = (d4 - d3) / ((d4 - d3) + (d5 - d6))
+        put((va <= 0) & (d4 - d3 >= 0) & (d5 - d6 >= 0), np.column_stack([zero, 1 - t, t]))
+    # degenerate triangles can leave NaN: fall back to the nearest corner
+    bad = ~np.isfinite(w).all(axis=1)
+    if bad.any():
+        corners = np.stack([a[bad], b[bad], c[bad]], axis=1)
+        nearest = np.argmin(np.linalg.norm(corners - points[bad, None], axis=2), axis=1)
+        w[bad] = np.eye(3)[nearest]
+    closest = w[:, :1] * a + w[:, 1:2] * b + w[:, 2:] * c
+    return w, np.einsum("ij,ij->i", closest - points, closest - points)
+
+
+def embed_surface(surface: TriMesh, tet_mesh: TetMesh, candidates: int = 16) -> SurfaceEmbedding:
+    """Locate each vertex of ``surface`` on the boundary of ``tet_mesh``.
+
+    Parameters
+    ----------
+    surface : TriMesh
+        The original surface (any vertices: they need not be tet vertices).
+    tet_mesh : TetMesh
+    candidates : int
+        Boundary faces tested per vertex: the ones whose centroids are nearest, plus all faces
+        around the nearest boundary vertex.
+
+    Returns
+    -------
+    SurfaceEmbedding
+    """
+    bnd = tet_mesh.boundary
+    V = tet_mesh.vertices
+    faces = bnd.faces
+    nf = len(faces)
+    k = int(min(candidates, nf))
+    centroids = V[faces].mean(axis=1)
+    _, cand = cKDTree(centroids).query(surface.vertices, k=k)
+    cand = np.asarray(cand).reshape(len(surface.vertices), k)
+    # faces around the nearest boundary vertex catch long thin faces whose centroids are far
+    _, nearest_local = cKDTree(bnd.surface.vertices).query(surface.vertices)
+    vf = sp.csr_matrix(
+        (np.ones(3 * nf), (bnd.surface.faces.ravel(), np.repeat(np.arange(nf), 3))),
+        shape=(bnd.surface.n_vertices, nf),
+    )
+    ring_width = int(np.diff(vf.indptr).max())
+    ring = np.full((len(surface.vertices), ring_width), -1, dtype=np.int64)
+    starts = vf.indptr[nearest_local]
+    counts = np.diff(vf.indptr)[nearest_local]
+    col = np.arange(ring_width)
+    valid = col[None, :] < counts[:, None]
+    ring[valid] = vf.indices[(starts[:, None] + col[None, :])[valid]]
+    ring = np.where(ring < 0, cand[:, :1], ring)
+    cand = np.concatenate([cand, ring], axis=1)
+    ns, kk = cand.shape
+    pts = np.repeat(surface.vertices, kk, axis=0)
+    f = faces[cand.ravel()]
+    w, d2 = closest_points_on_triangles(pts, V[f[:, 0]], V[f[:, 1]], V[f[:, 2]])
+    best = np.argmin(d2.reshape(ns, kk), axis=1)
+    flat = np.arange(ns) * kk + best
+    face = cand.ravel()[flat]
+    return SurfaceEmbedding(
+        face=face,
+        tet=bnd.face_tet[face],
+        vertex_ids=faces[face],
+        weights=w[flat],
+        distance=np.sqrt(d2[flat]),
+        n_tet_vertices=tet_mesh.n_vertices,
+    )
+
+
+def tet_quality(mesh: TetMesh) -> dict[str, float]:
+    """Quality figures of a tet mesh: dihedral angles and cotangent-weight signs.
+
+    Returns
+    -------
+    dict
+        ``min_dihedral_deg``, ``max_dihedral_deg``, ``negative_weight_share`` (fraction of
+        per-tet edge weights that are negative, i.e. obtuse dihedral angles), ``inverted``
+        (number of tets with non-positive signed volume).
+    """
+    from .operators import tet_cotangent_weights, tet_dihedral_angles
+
+    ang = np.degrees(tet_dihedral_angles(mesh.vertices, mesh.tets))
+    w = tet_cotangent_weights(mesh.vertices, mesh.tets)
+    return {
+        "min_dihedral_deg": float(ang.min()),
+        "max_dihedral_deg": float(ang.max()),
+        "negative_weight_share": float((w < 0).mean()),
+        "inverted": int((mesh.signed_volumes <= 0).sum()),
+    }
+
+
+def tetrahedralize(
+    surface: TriMesh,
+    preset: str = "balanced",
+    *,
+    progress: ProgressCallback | None = None,
+    cancel: CancelFlag = None,
+    **ftetwild_options,
+) -> tuple[TetMesh, SurfaceEmbedding]:
+    """Tetrahedralise the interior of a (possibly messy) surface with fTetWild.
+
+    Parameters
+    ----------
+    surface : TriMesh
+        Closed or not, self-intersecting or not: fTetWild's winding-number filter decides the
+        inside. Degenerate faces are removed first.
+    preset : {"draft", "balanced", "fine"}
+        Parameter sets of :data:`PRESETS`; ``"balanced"`` meshes FAUST (6890 vertices) in a few
+        seconds (``docs/tetrahedralization.md``).
+    progress, cancel
+        See :mod:`core.progress`. fTetWild itself cannot be interrupted: cancel is honoured
+        before and after it.
+    **ftetwild_options
+        Override any fTetWild option: ``edge_length_fac``, ``edge_length_abs``, ``epsilon``,
+        ``stop_energy``, ``num_opt_iter``, ``coarsen``, ``optimize``, ``simplify``,
+        ``num_threads``, ``disable_filtering``.
+
+    Returns
+    -------
+    tet_mesh : TetMesh
+        Positively oriented, without unreferenced vertices.
+    embedding : SurfaceEmbedding
+        The input surface's vertices located on the tet mesh's boundary.
+
+    Raises
+    ------
+    TetrahedralizationError
+        fTetWild is missing, fails, or returns no (valid) tets; the message says why and what to try.
+    """
+    report = Reporter(progress, cancel)
+    if not isinstance(surface, TriMesh):
+        raise MeshError(f"tetrahedralize() takes a TriMesh, got {type(surface).__name__}")
+    if preset not in PRESETS:
+        raise TetrahedralizationError(f"unknown preset {preset!r}; use one of {sorted(PRESETS)}")
+    unknown = set(ftetwild_options) - _FTETWILD_KEYS
+    if unknown:
+        raise TetrahedralizationError(
+            f"unknown fTetWild options {sorted(unknown)}; known: {sorted(_FTETWILD_KEYS)}"
+        )
+    options = {**PRESETS[preset], **ftetwild_options}
+    report(0.0, "preparing the surface")
+    clean = surface.remove_degenerate()
+    extent = np.ptp(clean.vertices, axis=0)
+    if (extent <= 1e-12 * max(extent.max(), 1e-300)).sum() >= 1:
+        raise TetrahedralizationError(
+            "the surface is flat (zero extent along an axis): it encloses no volume to tetrahedralise"
+        )
+    pytetwild = _import_pytetwild()
+    report(0.05, "fTetWild: tetrahedralising (cannot be interrupted)")
+    start = time.perf_counter()
+    with _LOCK, tempfile.TemporaryDirectory(prefix="volfmaps_tetwild_") as scratch:
+        cwd = os.getcwd()
+        os.chdir(scratch)  # fTetWild writes a scratch file into the working directory
+        try:
+            V, T = pytetwild.tetrahedralize(
+                np.array(clean.vertices, dtype=np.float64, order="C"),
+                np.array(clean.faces, dtype=np.int32, order="C"),
+                quiet=True,
+                **options,
+            )
+        except Exception as exc:  # the C++ extension raises RuntimeError/ValueError
+            raise TetrahedralizationError(
+                f"fTetWild failed on this surface ({exc}); try preset='fine' or a smaller epsilon"
+            ) from None
+        finally:
+            os.chdir(cwd)
+    elapsed = time.perf_counter() - start
+    report(0.85, "checking the tet mesh")
+    if T is None or len(T) == 0:
+        raise TetrahedralizationError(
+            "fTetWild found no interior: the surface encloses no volume (an open sheet, or too thin "
+            "for the envelope). Close holes, thicken it, or lower epsilon / edge_length_fac"
+        )
+    try:
+        tet_mesh = TetMesh(np.asarray(V, np.float64), np.asarray(T, np.int64))
+    except MeshError as exc:
+        raise TetrahedralizationError(f"fTetWild returned an invalid mesh: {exc}") from None
+    used = np.unique(tet_mesh.tets)
+    if len(used) < tet_mesh.n_vertices:
+        remap = np.full(tet_mesh.n_vertices, -1, dtype=np.int64)
+        remap[used] = np.arange(len(used))
+        tet_mesh = TetMesh(tet_mesh.vertices[used], remap[tet_mesh.tets])
+    tet_mesh = tet_mesh.oriented()
+    if tet_mesh.degenerate_tets().any():
+        tet_mesh = tet_mesh.remove_degenerate()
+    report(0.9, "embedding the input surface")
+    embedding = embed_surface(surface, tet_mesh)
+    report(1.0, f"tetrahedralised in {elapsed:.1f} s: {tet_mesh.n_vertices} vertices, {tet_mesh.n_tets} tets")
+    return tet_mesh, embedding
