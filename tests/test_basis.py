@@ -1,0 +1,55 @@
+import numpy as np
+import pytest
+
+from core import TetMesh, VolFMapsError, cmh_basis, eigen_basis, orthoprods_basis
+from core.shapes import ball_tet_mesh, icosphere
+
+
+@pytest.fixture(scope="module")
+def ball():
+    """An ellipsoid: no symmetry, so no repeated eigenvalues to rotate within."""
+    b = ball_tet_mesh(7)
+    return TetMesh(b.vertices * [1.0, 0.8, 0.6], b.tets)
+
+
+def test_cmh_replaces_the_last_three_with_orthogonalised_coordinates(ball):
+    lbo = eigen_basis(ball, 20)
+    cmh = cmh_basis(ball, 20)
+    assert cmh.size == 20 and cmh.kind == "cmh"
+    assert np.allclose(cmh.functions[:, :17], lbo.functions[:, :17])
+    gram = cmh.functions.T @ (cmh.mass @ cmh.functions)
+    assert np.abs(gram - np.eye(20)).max() < 1e-10
+    # the coordinates are reproduced exactly by the basis
+    xyz = ball.vertices
+    recon = cmh.reconstruct(cmh.project(xyz))
+    assert np.abs(recon - xyz).max() < 1e-10
+    assert cmh.exact_evals.tolist() == [True] * 17 + [False] * 3
+    assert cmh_basis(ball, 20, replace_last=False).size == 23
+
+
+def test_orthoprods_sizes_orthonormality_and_signs(ball):
+    k = 6
+    op = orthoprods_basis(ball, k, order=2)
+    assert op.size == k + (k - 1) * k // 2 - op.info["dropped"]
+    gram = op.functions.T @ (op.mass @ op.functions)
+    assert np.abs(gram - np.eye(op.size)).max() < 1e-9
+    lbo = eigen_basis(ball, k)
+    assert np.allclose(op.functions[:, :k], lbo.functions, atol=1e-8)
+    # each product function keeps the sign of the product it came from
+    products = [lbo.functions[:, i] * lbo.functions[:, j] for i in range(1, k) for j in range(i, k)]
+    first = products[0]
+    assert first @ (op.mass @ op.functions[:, k]) > 0
+
+
+def test_orthoprods_too_large_for_mesh():
+    with pytest.raises(VolFMapsError, match="lower k or order"):
+        orthoprods_basis(icosphere(1), 12, order=2)
+
+
+def test_boundary_trace_and_truncation(ball):
+    b = eigen_basis(ball, 10)
+    ids = ball.boundary.vertex_ids
+    assert b.boundary_trace(ids).shape == (len(ids), 10)
+    assert b.truncated(4).size == 4
+    with pytest.raises(VolFMapsError):
+        b.truncated(11)

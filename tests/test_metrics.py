@@ -1,0 +1,89 @@
+import numpy as np
+import pytest
+
+from core import eigen_basis
+from core.shapes import ball_tet_mesh, box_tet_mesh, twisted_bar
+from core.spectral_metrics import (
+    boundary_trace_reconstruction_error,
+    eigenvalue_relative_difference,
+    fmap_laplacian_commutativity,
+    fmap_orthogonality,
+    geodesic_distances,
+    geodesic_distortion,
+    offset_difference,
+    spectrum_comparison,
+    weyl_compensate,
+)
+
+
+def test_eigenvalue_differences_by_hand():
+    a = np.array([0.0, 1.0, 2.0, 4.0])
+    b = np.array([0.0, 1.1, 2.0, 3.0])
+    assert np.allclose(eigenvalue_relative_difference(a, b), [0.1, 0.0, 0.25])
+    assert np.allclose(offset_difference(a, b), [0.1, 0.1, 1.0])
+    assert np.allclose(weyl_compensate([0, 4.0], 3), [0, 8.0])
+    assert np.allclose(weyl_compensate([0, 4.0], 2), [0, 4.0])
+
+
+def test_weyl_compensated_offsets_are_flat_for_volumes():
+    res = spectrum_comparison(box_tet_mesh(10), box_tet_mesh(10, (1.0, 1.0, 1.0)), k=40)
+    assert np.allclose(res["relative"], 0, atol=1e-9)
+    lam = weyl_compensate(res["evals_m"], 3)
+    # lambda^(3/2) grows about linearly (Weyl): compare the slopes of the two halves
+    first, second = np.polyfit(np.arange(1, 20), lam[1:20], 1)[0], np.polyfit(np.arange(20, 40), lam[20:40], 1)[0]
+    assert 0.5 < first / second < 2.0
+
+
+def test_ground_truth_map_of_same_mesh_is_identity_up_to_sign():
+    mesh = ball_tet_mesh(6)
+    b = eigen_basis(mesh, 10)
+    C = b.functions.T @ (b.mass @ b.functions)
+    assert fmap_orthogonality(C) < 1e-12
+    assert fmap_laplacian_commutativity(C, b.evals, b.evals) < 1e-12
+
+
+def test_ground_truth_map_of_a_deformation_is_nearly_orthogonal():
+    rest, bent = twisted_bar((16, 4, 4), twist=0.3)
+    ba, bb = eigen_basis(rest, 10), eigen_basis(bent, 10)
+    C = bb.functions.T @ (bb.mass @ ba.functions)
+    assert fmap_orthogonality(C) < 0.2
+    swapped = C[::-1]
+    assert fmap_laplacian_commutativity(C, ba.evals, bb.evals) < fmap_laplacian_commutativity(
+        swapped, ba.evals, bb.evals
+    )
+
+
+def test_boundary_trace_reconstruction_error_in_unit_range_and_decreasing():
+    mesh = ball_tet_mesh(8)
+    vol = eigen_basis(mesh, 60)
+    surf = eigen_basis(mesh.boundary.surface, 20)
+    traces = vol.boundary_trace(mesh.boundary.vertex_ids)
+    means = []
+    for k in (10, 20, 40, 60):
+        err = boundary_trace_reconstruction_error(traces[:, :k], surf.functions, surf.mass)
+        assert np.all(err >= -1e-12) and np.all(err <= 1 + 1e-12)
+        means.append(err.mean())
+    assert all(a >= b - 1e-12 for a, b in zip(means, means[1:]))
+    assert means[-1] < 0.5 * means[0]
+
+
+def test_dijkstra_distances_on_convex_box():
+    mesh = box_tet_mesh(6)
+    d = geodesic_distances(mesh, 0)[0]
+    euclid = np.linalg.norm(mesh.vertices - mesh.vertices[0], axis=1)
+    assert np.all(d >= euclid - 1e-12)
+    assert d.max() <= euclid.max() * np.sqrt(3) + 1e-9  # path along axis-aligned edges at worst
+    surf = mesh.boundary.surface
+    ds = geodesic_distances(surf, 0)[0]
+    far = np.argmax(np.linalg.norm(surf.vertices - surf.vertices[0], axis=1))
+    assert ds[far] >= np.linalg.norm(surf.vertices[far] - surf.vertices[0]) - 1e-12
+
+
+def test_geodesic_distortion_zero_for_isometry():
+    mesh = box_tet_mesh(4)
+    d = geodesic_distances(mesh, [0, 5])
+    pairs = np.array([[0, 10, 10], [1, 20, 20]])
+    assert np.allclose(geodesic_distortion(d, d, pairs), 0)
+    assert np.allclose(geodesic_distortion(d, 2 * d, pairs), 1)
+    with pytest.raises(Exception, match="source vertices"):
+        geodesic_distances(mesh, [mesh.n_vertices])

@@ -1,0 +1,116 @@
+import subprocess
+import sys
+
+import numpy as np
+import pytest
+from conftest import DATA, ROOT
+
+from core import PRESETS, TetrahedralizationError, TriMesh, eigen_basis, read_mesh, tetrahedralize
+from core.shapes import box_surface, icosphere
+from core.tetrahedralize import closest_points_on_triangles, embed_surface, tet_quality
+
+try:
+    from core.tetrahedralize import _import_pytetwild
+
+    _import_pytetwild()
+except TetrahedralizationError as exc:
+    pytest.skip(f"pytetwild unavailable: {exc}", allow_module_level=True)
+
+
+@pytest.fixture(scope="module")
+def sphere_tets():
+    sphere = icosphere(3)
+    return sphere, *tetrahedralize(sphere, "draft")
+
+
+def test_sphere_is_filled_and_valid(sphere_tets):
+    sphere, tets, emb = sphere_tets
+    assert (tets.signed_volumes > 0).all()
+    assert tets.volume == pytest.approx(4 / 3 * np.pi, rel=0.03)
+    q = tet_quality(tets)
+    assert q["inverted"] == 0 and q["min_dihedral_deg"] > 1.0
+    assert len(emb.face) == sphere.n_vertices
+    assert np.allclose(emb.weights.sum(axis=1), 1) and (emb.weights >= -1e-12).all()
+
+
+def test_embedding_reproduces_linear_functions_on_the_input(sphere_tets):
+    sphere, tets, emb = sphere_tets
+    # coordinates interpolated from the tet mesh land within the envelope of the input vertices
+    diag = np.linalg.norm(np.ptp(sphere.vertices, axis=0))
+    err = np.linalg.norm(emb.interpolate(tets.vertices) - sphere.vertices, axis=1)
+    assert err.max() <= PRESETS["draft"]["epsilon"] * diag * 1.5
+    assert np.allclose(emb.distance, err, atol=1e-12)
+    assert emb.matrix.shape == (sphere.n_vertices, tets.n_vertices)
+    f = tets.vertices @ [1.0, -2.0, 0.5]
+    assert np.allclose(emb.matrix @ f, emb.interpolate(f))
+
+
+def test_embedding_of_the_boundary_itself_is_exact():
+    from core.shapes import ball_tet_mesh
+
+    mesh = ball_tet_mesh(5)
+    surf = mesh.boundary.surface
+    emb = embed_surface(surf, mesh)
+    assert emb.distance.max() < 1e-12
+    assert np.allclose(emb.interpolate(mesh.vertices), surf.vertices)
+
+
+def test_closest_point_regions():
+    a, b, c = np.zeros(3), np.array([1.0, 0, 0]), np.array([0, 1.0, 0])
+    pts = np.array([[0.2, 0.2, 1.0], [-1, -1, 0], [2, 0, 0], [0.5, -1, 0], [1, 1, 0], [-1, 0.5, 0]])
+    n = len(pts)
+    w, d2 = closest_points_on_triangles(pts, np.tile(a, (n, 1)), np.tile(b, (n, 1)), np.tile(c, (n, 1)))
+    expect = np.array([[0.6, 0.2, 0.2], [1, 0, 0], [0, 1, 0], [0.5, 0.5, 0], [0, 0.5, 0.5], [0.5, 0, 0.5]])
+    assert np.allclose(w, expect)
+    assert np.allclose(d2, [1.0, 2.0, 1.0, 1.0, 0.5, 1.0])
+
+
+def test_volume_spectrum_of_tetrahedralised_cube():
+    tets, _ = tetrahedralize(box_surface(), "balanced")
+    evals = eigen_basis(tets, 5).evals
+    assert np.allclose(evals[1:4], np.pi**2, rtol=0.08)
+
+
+def test_bad_input_and_options():
+    flat = TriMesh([[0, 0, 0], [1, 0, 0], [0, 1, 0], [1, 1, 0]], [[0, 1, 2], [1, 3, 2]])
+    with pytest.raises(TetrahedralizationError, match="flat"):
+        tetrahedralize(flat)
+    with pytest.raises(TetrahedralizationError, match="unknown preset"):
+        tetrahedralize(icosphere(1), "ultra")
+    with pytest.raises(TetrahedralizationError, match="unknown fTetWild options"):
+        tetrahedralize(icosphere(1), edge_len=0.1)
+
+
+def test_scratch_file_not_left_in_cwd(tmp_path, monkeypatch):
+    monkeypatch.chdir(tmp_path)
+    tetrahedralize(icosphere(1), "draft")
+    assert list(tmp_path.iterdir()) == []
+
+
+def test_imports_without_pyvista():
+    code = (
+        "import sys; sys.modules['pyvista'] = None\n"  # makes 'import pyvista' fail
+        "from core.tetrahedralize import _import_pytetwild\n"
+        "sys.modules.pop('pyvista'); m = _import_pytetwild(); print(m.__name__)\n"
+    )
+    out = subprocess.run([sys.executable, "-c", code], cwd=ROOT, capture_output=True, text=True)
+    assert out.returncode == 0, out.stderr
+    assert "pytetwild" in out.stdout
+
+
+MESSY = sorted(p.name for p in (DATA / "messy").glob("*")) if (DATA / "messy").is_dir() else []
+
+
+@pytest.mark.slow
+@pytest.mark.parametrize("name", MESSY or ["(no shared data)"])
+def test_every_messy_surface_tetrahedralises_or_fails_clearly(name):
+    if not MESSY:
+        pytest.skip(f"shared data not found at {DATA}")
+    surface = read_mesh(DATA / "messy" / name)
+    try:
+        tets, emb = tetrahedralize(surface, "draft")
+    except TetrahedralizationError as exc:  # a clear, specific message is an acceptable outcome
+        assert "fTetWild" in str(exc) or "surface" in str(exc)
+        return
+    assert tets.n_tets > 0 and (tets.signed_volumes > 0).all()
+    assert len(emb.face) == surface.n_vertices and np.isfinite(emb.distance).all()
