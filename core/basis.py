@@ -284,4 +284,5 @@ def orthoprods_basis(
     exact = np.zeros(functions.shape[1], bool)
     exact[:k] = True
     rq[:k] = lbo.evals
-    return Basis(functions, rq, A, lbo.stiffness, "orthoprods", exact, {**lbo.info, "dropped": int((~keep).sum())})
+    info = {**lbo.info, "dropped": int((~keep).sum())}
+    return Basis(functions, rq, A, lbo.stiffness, "orthoprods", exact, info)

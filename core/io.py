@@ -219,13 +219,13 @@ _MEDIT_WIDTHS = {
 def _write_medit(path: Path, mesh: TriMesh | TetMesh) -> None:
     v = mesh.vertices
     with open(path, "w") as fh:
-        fh.write("MeshVersionFormatted 2\n\nDimension 3\n\nVertices\n%d\n" % len(v))
+        fh.write(f"MeshVersionFormatted 2\n\nDimension 3\n\nVertices\n{len(v)}\n")
         np.savetxt(fh, np.column_stack([v, np.zeros(len(v))]), fmt="%.17g %.17g %.17g %d")
         if isinstance(mesh, TetMesh):
-            fh.write("\nTetrahedra\n%d\n" % mesh.n_tets)
+            fh.write(f"\nTetrahedra\n{mesh.n_tets}\n")
             np.savetxt(fh, np.column_stack([mesh.tets + 1, np.zeros(mesh.n_tets, int)]), fmt="%d")
         else:
-            fh.write("\nTriangles\n%d\n" % mesh.n_faces)
+            fh.write(f"\nTriangles\n{mesh.n_faces}\n")
             np.savetxt(fh, np.column_stack([mesh.faces + 1, np.zeros(mesh.n_faces, int)]), fmt="%d")
         fh.write("\nEnd\n")
 

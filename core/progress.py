@@ -12,14 +12,13 @@ from __future__ import annotations
 
 import threading
 from collections.abc import Callable
-from typing import Union
 
 from .errors import Cancelled
 
 __all__ = ["ProgressCallback", "CancelFlag", "Reporter"]
 
 ProgressCallback = Callable[[float, str], None]
-CancelFlag = Union[threading.Event, Callable[[], bool], None]
+CancelFlag = threading.Event | Callable[[], bool] | None
 
 
 def _is_cancelled(cancel: CancelFlag) -> bool:

@@ -30,7 +30,8 @@ def test_weyl_compensated_offsets_are_flat_for_volumes():
     assert np.allclose(res["relative"], 0, atol=1e-9)
     lam = weyl_compensate(res["evals_m"], 3)
     # lambda^(3/2) grows about linearly (Weyl): compare the slopes of the two halves
-    first, second = np.polyfit(np.arange(1, 20), lam[1:20], 1)[0], np.polyfit(np.arange(20, 40), lam[20:40], 1)[0]
+    first = np.polyfit(np.arange(1, 20), lam[1:20], 1)[0]
+    second = np.polyfit(np.arange(20, 40), lam[20:40], 1)[0]
     assert 0.5 < first / second < 2.0
 
 
