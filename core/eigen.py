@@ -127,27 +127,6 @@ class _MassOps:
         """Scale each column to unit A-norm."""
         return X / np.sqrt(np.einsum("ij,ij->j", X, self.apply(X)))
 
-    def orthonormalize(self, X: np.ndarray, against: np.ndarray | None = None) -> np.ndarray:
-        """A-orthonormal basis of span(X) minus span(against).
-
-        Columns are A-normalised first, projected out of ``against`` twice (classical
-        Gram-Schmidt), then orthonormalised by SVQB; directions that were (numerically) inside
-        ``span(against)`` or dependent are dropped.
-        """
-        X = X / np.sqrt(np.maximum(np.einsum("ij,ij->j", X, self.apply(X)), 1e-300))
-        if against is not None and against.shape[1]:
-            for _ in range(2):
-                X = X - against @ (against.T @ self.apply(X))
-        G = X.T @ self.apply(X)
-        d, U = la.eigh(0.5 * (G + G.T))
-        keep = d > 1e-10
-        X = X @ (U[:, keep] / np.sqrt(d[keep]))
-        if against is not None and against.shape[1]:
-            X = X - against @ (against.T @ self.apply(X))
-        G = X.T @ self.apply(X)
-        d, U = la.eigh(0.5 * (G + G.T))
-        return X @ (U / np.sqrt(np.maximum(d, 1e-300)))
-
 
 def _sign_normalize(evecs: np.ndarray) -> np.ndarray:
     """Flip each column so that its entry of largest magnitude is positive."""
