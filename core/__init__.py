@@ -6,9 +6,12 @@ Public API (stable names other tools rely on):
 - tetrahedralisation: :func:`tetrahedralize` -> ``(TetMesh, SurfaceEmbedding)``
 - operators: :func:`laplacian` -> ``(stiffness, mass)``
 - bases: :func:`eigen_basis`, :func:`cmh_basis`, :func:`orthoprods_basis` -> :class:`Basis`
+- matching: :func:`match` with :class:`MatchOptions` -> :class:`MatchResult`
+- metrics: :mod:`core.metrics` (geodesic_error, coverage, continuity, dirichlet_energy, flipped_tets)
 - errors: every error meant for the user is a :class:`VolFMapsError`
 """
 
+from . import metrics
 from .basis import Basis, cmh_basis, eigen_basis, lbo_basis, orthoprods_basis
 from .eigen import EigenResult, eigensolve
 from .errors import (
@@ -19,9 +22,11 @@ from .errors import (
     TetrahedralizationError,
     VolFMapsError,
 )
+from .fmap import FmapEnergyWeights
 from .io import read_mesh, read_surface, read_volume, write_mesh
 from .mesh import Boundary, TetMesh, TriMesh
 from .operators import laplacian
+from .pipeline import MatchOptions, MatchResult, match
 from .tetrahedralize import PRESETS, SurfaceEmbedding, embed_surface, tet_quality, tetrahedralize
 
 __version__ = "0.1.0"
@@ -31,6 +36,9 @@ __all__ = [
     "Boundary",
     "Cancelled",
     "EigenResult",
+    "FmapEnergyWeights",
+    "MatchOptions",
+    "MatchResult",
     "MeshError",
     "MeshFormatError",
     "PRESETS",
@@ -46,6 +54,8 @@ __all__ = [
     "embed_surface",
     "laplacian",
     "lbo_basis",
+    "match",
+    "metrics",
     "orthoprods_basis",
     "read_mesh",
     "read_surface",

@@ -20,7 +20,15 @@ from .mesh import TetMesh, TriMesh
 from .operators import MassKind, laplacian
 from .progress import CancelFlag, ProgressCallback
 
-__all__ = ["Basis", "eigen_basis", "cmh_basis", "orthoprods_basis", "lbo_basis"]
+__all__ = [
+    "Basis",
+    "eigen_basis",
+    "cmh_basis",
+    "orthoprods_basis",
+    "lbo_basis",
+    "cmh_from_lbo",
+    "orthoprods_from_lbo",
+]
 
 
 @dataclass(frozen=True, eq=False)
@@ -199,7 +207,27 @@ def cmh_basis(
     if n_eig < 1:
         raise VolFMapsError(f"a CMH basis of size {k} leaves no eigenfunction: use k >= 4")
     lbo = eigen_basis(mesh, n_eig, mass=mass, method=method, progress=progress, cancel=cancel)
-    coords = _a_orthogonalize(np.array(mesh.vertices), lbo.functions, lbo.mass)
+    return cmh_from_lbo(lbo, mesh.vertices, n_eig)
+
+
+def cmh_from_lbo(lbo: Basis, vertices: np.ndarray, n_eig: int) -> Basis:
+    """CMH from an existing LBO basis: its first ``n_eig`` functions plus the coordinates.
+
+    Parameters
+    ----------
+    lbo : Basis
+        With at least ``n_eig`` eigenfunctions.
+    vertices : (n, 3) float ndarray
+        The mesh's vertex positions (the coordinate functions).
+    n_eig : int
+
+    Returns
+    -------
+    Basis
+        ``n_eig + 3`` functions, ``kind="cmh"``.
+    """
+    lbo = lbo.truncated(n_eig)
+    coords = _a_orthogonalize(np.array(vertices), lbo.functions, lbo.mass)
     rq = np.einsum("ij,ij->j", coords, lbo.stiffness @ coords)
     functions = np.column_stack([lbo.functions, coords])
     evals = np.concatenate([lbo.evals, rq])
@@ -249,6 +277,12 @@ def orthoprods_basis(
     if order < 1:
         raise VolFMapsError(f"order must be >= 1, got {order}")
     lbo = eigen_basis(mesh, k, mass=mass, method=method, progress=progress, cancel=cancel)
+    return orthoprods_from_lbo(lbo, k, order, rank_tol)
+
+
+def orthoprods_from_lbo(lbo: Basis, k: int = 40, order: int = 2, rank_tol: float = 1e-8) -> Basis:
+    """Orthoprods from an existing LBO basis (see :func:`orthoprods_basis`)."""
+    lbo = lbo.truncated(k)
     phi, A = lbo.functions, lbo.mass
     products = []
     for degree in range(2, order + 1):

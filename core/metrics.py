@@ -1,0 +1,156 @@
+"""Quality metrics of point maps and transferred volumes (supplementary Sec. E and H).
+
+Point maps follow :mod:`core.pointmap`: ``p2p_21`` gives, for every vertex of shape 2 (target), a
+vertex of shape 1 (source); ``ground_truth_21`` is the correct one.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+from scipy.sparse.csgraph import dijkstra
+
+from .errors import VolFMapsError
+from .mesh import TetMesh, TriMesh
+from .operators import laplacian
+from .spectral_metrics import edge_graph, geodesic_distortion
+
+__all__ = [
+    "geodesic_error",
+    "euclidean_error",
+    "cumulative_error_curve",
+    "auc",
+    "coverage",
+    "continuity",
+    "dirichlet_energy",
+    "flipped_tets",
+    "volume_ratios",
+    "geodesic_distortion",
+    "normalization",
+]
+
+
+def normalization(mesh: TriMesh | TetMesh) -> float:
+    """The error scale: ``sqrt(area)`` for a surface, ``cbrt(volume)`` for a volume."""
+    return float(np.sqrt(mesh.area)) if isinstance(mesh, TriMesh) else float(np.cbrt(mesh.volume))
+
+
+def _check(p2p: np.ndarray, gt: np.ndarray, n1: int) -> tuple[np.ndarray, np.ndarray]:
+    p2p = np.asarray(p2p, dtype=np.int64)
+    gt = np.asarray(gt, dtype=np.int64)
+    if p2p.shape != gt.shape:
+        raise VolFMapsError(f"point map {p2p.shape} and ground truth {gt.shape} differ in shape")
+    if p2p.size and (min(p2p.min(), gt.min()) < 0 or max(p2p.max(), gt.max()) >= n1):
+        raise VolFMapsError(f"point-map entries must be vertex indices of shape 1 (0..{n1 - 1})")
+    return p2p, gt
+
+
+def geodesic_error(
+    p2p_21: np.ndarray,
+    ground_truth_21: np.ndarray,
+    shape1: TriMesh | TetMesh,
+    normalize: bool = True,
+    sample: np.ndarray | None = None,
+) -> np.ndarray:
+    """Geodesic (Dijkstra) distance on shape 1 between the matched and the true vertex.
+
+    Parameters
+    ----------
+    p2p_21, ground_truth_21 : (n2,) int ndarray
+    shape1 : TriMesh or TetMesh
+        Surface distances along its edges, or volume distances through its tets.
+    normalize : bool
+        Divide by ``sqrt(area)`` (surface) or ``cbrt(volume)`` (volume), as the supplementary.
+    sample : int ndarray, optional
+        Only these vertices of shape 2 (Dijkstra runs once per distinct true vertex).
+
+    Returns
+    -------
+    (n2,) or (len(sample),) float ndarray
+    """
+    p2p, gt = _check(p2p_21, ground_truth_21, shape1.n_vertices)
+    if sample is not None:
+        p2p, gt = p2p[sample], gt[sample]
+    sources, inverse = np.unique(gt, return_inverse=True)
+    graph = edge_graph(shape1)
+    err = np.empty(len(gt))
+    for start in range(0, len(sources), 256):  # bounded memory: 256 rows of n distances at a time
+        block = sources[start : start + 256]
+        d = dijkstra(graph, directed=False, indices=block)
+        sel = (inverse >= start) & (inverse < start + len(block))
+        err[sel] = d[inverse[sel] - start, p2p[sel]]
+    return err / normalization(shape1) if normalize else err
+
+
+def euclidean_error(p2p_21: np.ndarray, ground_truth_21: np.ndarray, vertices1: np.ndarray) -> np.ndarray:
+    """Euclidean distance between the matched and the true vertex, (n2,) float ndarray."""
+    p2p, gt = _check(p2p_21, ground_truth_21, len(vertices1))
+    return np.linalg.norm(vertices1[p2p] - vertices1[gt], axis=1)
+
+
+def cumulative_error_curve(errors: np.ndarray, thresholds: np.ndarray | None = None):
+    """Fraction of matches with error below each threshold.
+
+    Returns
+    -------
+    thresholds : (t,) float ndarray
+        Default: 100 values in [0, 0.25] (normalised geodesic error).
+    fractions : (t,) float ndarray
+    """
+    thresholds = np.linspace(0.0, 0.25, 100) if thresholds is None else np.asarray(thresholds)
+    errors = np.sort(np.asarray(errors, dtype=np.float64))
+    return thresholds, np.searchsorted(errors, thresholds, side="right") / max(len(errors), 1)
+
+
+def auc(errors: np.ndarray, max_error: float = 0.25) -> float:
+    """Area under the cumulative error curve on [0, max_error], normalised to [0, 1]."""
+    t, f = cumulative_error_curve(errors, np.linspace(0.0, max_error, 501))
+    # trapezoid rule by hand: np.trapezoid is numpy >= 2 only, np.trapz is gone from numpy 2.x
+    return float(np.sum(0.5 * (f[1:] + f[:-1]) * np.diff(t)) / max_error)
+
+
+def coverage(p2p_21: np.ndarray, shape1: TriMesh | TetMesh) -> float:
+    """Share of shape 1's mass (area or volume, lumped) that the map hits."""
+    _, A = laplacian(shape1)
+    mass = np.asarray(A.diagonal())
+    hit = np.zeros(shape1.n_vertices, dtype=bool)
+    hit[np.asarray(p2p_21, dtype=np.int64)] = True
+    return float(mass[hit].sum() / mass.sum())
+
+
+def continuity(p2p_21: np.ndarray, shape1: TriMesh | TetMesh, shape2: TriMesh | TetMesh) -> float:
+    """Mean over edges (i, j) of shape 2 of ``|x1[p(i)] - x1[p(j)]| / |x2[i] - x2[j]|``.
+
+    Both shapes are scaled to unit area / volume first, so an isometry scores 1 and a map that
+    tears neighbourhoods apart scores higher.
+    """
+    e = shape2.edges()
+    p = np.asarray(p2p_21, dtype=np.int64)
+    s1, s2 = normalization(shape1), normalization(shape2)
+    d1 = np.linalg.norm(shape1.vertices[p[e[:, 0]]] - shape1.vertices[p[e[:, 1]]], axis=1) / s1
+    d2 = np.linalg.norm(shape2.vertices[e[:, 0]] - shape2.vertices[e[:, 1]], axis=1) / s2
+    return float(np.mean(d1 / d2))
+
+
+def dirichlet_energy(p2p_21: np.ndarray, shape1: TriMesh | TetMesh, shape2: TriMesh | TetMesh) -> float:
+    """Dirichlet energy of the map's coordinates, relative to the identity's.
+
+    ``tr(X^T S2 X) / tr(Y^T S2 Y)`` with ``X = x1[p2p_21]`` (source positions pulled back onto the
+    target, unit-normalised) and ``Y = x2`` (the target's own, unit-normalised): 1 for an isometry,
+    larger for a noisy map. (The supplementary's Table 3 does not state its normalisation.)
+    """
+    S2, _ = laplacian(shape2)
+    X = shape1.vertices[np.asarray(p2p_21, dtype=np.int64)] / normalization(shape1)
+    Y = shape2.vertices / normalization(shape2)
+    return float(np.einsum("ij,ij->", X, S2 @ X) / np.einsum("ij,ij->", Y, S2 @ Y))
+
+
+def volume_ratios(transferred: TetMesh, reference: TetMesh) -> np.ndarray:
+    """Per-tet signed volume ratio (the Jacobian determinant of the linear map), (m,) float ndarray."""
+    if transferred.n_tets != reference.n_tets or not np.array_equal(transferred.tets, reference.tets):
+        raise VolFMapsError("volume ratios need two tet meshes with the same tets")
+    return transferred.signed_volumes / reference.signed_volumes
+
+
+def flipped_tets(transferred: TetMesh, reference: TetMesh) -> float:
+    """Percentage of tets whose orientation the transfer inverted (volume ratio <= 0)."""
+    return float(100.0 * (volume_ratios(transferred, reference) <= 0).mean())

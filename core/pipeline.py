@@ -1,0 +1,419 @@
+"""The end-to-end matching pipeline: ``core.match(source, target, options)``.
+
+Surfaces are tetrahedralised, volume bases computed, a functional map estimated (descriptors +
+energy, known identity, or landmarks), refined by ZoomOut, and converted into point maps on the
+ORIGINAL input surfaces (Alg. 3 through the surface embedding) and on the volumes; the source's
+tet mesh is placed in the target (Alg. 1). ``options.space = "surface"`` runs the same pipeline on
+the surface LBO instead, for comparison.
+"""
+
+from __future__ import annotations
+
+import time
+from dataclasses import dataclass, field, fields, replace
+
+import numpy as np
+
+from .basis import Basis, cmh_from_lbo, eigen_basis, orthoprods_from_lbo
+from .descriptors import default_descriptors
+from .errors import VolFMapsError
+from .fmap import (
+    FmapEnergyWeights,
+    constant_column,
+    fast_zoomout,
+    fmap_energy_terms,
+    icp_refine,
+    optimize_fmap,
+    zoomout,
+)
+from .gradients import gradient_operator, orientation_operator
+from .mesh import TetMesh, TriMesh
+from .operators import laplacian
+from .pointmap import farthest_point_sampling, fmap_to_pointmap, pointmap_to_fmap
+from .progress import CancelFlag, ProgressCallback, Reporter
+from .spectral_metrics import fmap_laplacian_commutativity, fmap_orthogonality
+from .tetrahedralize import PRESETS, SurfaceEmbedding, embed_surface, tetrahedralize
+from .transfer import connectivity_transfer, weighted_lstsq
+
+__all__ = ["MatchOptions", "MatchResult", "match"]
+
+
+@dataclass(frozen=True)
+class MatchOptions:
+    """Options of :func:`match`, with the paper's defaults (supplementary Sec. H).
+
+    Attributes
+    ----------
+    correspondence : {"auto", "identity", "landmarks"}
+        How the initial map is found: descriptors only; the same vertex numbering on both shapes;
+        or descriptors plus wave-kernel maps at ``landmarks``.
+    landmarks : (m, 2) int array-like or None
+        Pairs (source surface vertex, target surface vertex) for ``"landmarks"``.
+    basis : {"lbo", "cmh", "orthoprods"}
+        Basis ZoomOut works in. CMH replaces the last 3 functions by the coordinates;
+        Orthoprods uses ``orthoprods_k`` eigenfunctions and their products.
+    space : {"volume", "surface"}
+        Volumetric functional maps (the paper) or the same pipeline on the surface LBO.
+    n_eigen : int
+        Eigenpairs computed per shape (descriptors are built on them): 200.
+    k_init : int
+        Size of the initial map: 20.
+    k_final : int
+        Size after ZoomOut: 120.
+    zoomout_step : int
+        5.
+    zoomout : {"full", "fast", "none"}
+    fast_samples : int
+        Farthest-point samples per shape for fast ZoomOut.
+    n_descriptors : int
+        WKS energies (100); every ``descriptor_subsample``-th (10) enters the energy.
+    descriptor_subsample : int
+    weights : FmapEnergyWeights
+        Energy weights (reference: 0.1 / 1 / 1e-3).
+    orientation_weight : float
+        Weight of the orientation-preserving term (0 disables it).
+    icp_iterations : int
+        ICP refinement steps of the initial map (0: none).
+    preset : str
+        fTetWild preset for surfaces (see :data:`core.PRESETS`).
+    mass : {"lumped", "consistent"}
+    orthoprods_k : int
+        Eigenfunctions Orthoprods multiplies (40).
+    transfer_volume : bool
+        Also place the source tet mesh in the target (Alg. 1).
+    """
+
+    correspondence: str = "auto"
+    landmarks: tuple | None = None
+    basis: str = "lbo"
+    space: str = "volume"
+    n_eigen: int = 200
+    k_init: int = 20
+    k_final: int = 120
+    zoomout_step: int = 5
+    zoomout: str = "full"
+    fast_samples: int = 2000
+    n_descriptors: int = 100
+    descriptor_subsample: int = 10
+    weights: FmapEnergyWeights = field(default_factory=FmapEnergyWeights)
+    orientation_weight: float = 0.0
+    icp_iterations: int = 0
+    preset: str = "balanced"
+    mass: str = "lumped"
+    orthoprods_k: int = 40
+    transfer_volume: bool = True
+
+    def validated(self) -> MatchOptions:
+        """Check every option; return a copy with ``landmarks`` as an (m, 2) int array."""
+        choices = {
+            "correspondence": ("auto", "identity", "landmarks"),
+            "basis": ("lbo", "cmh", "orthoprods"),
+            "space": ("volume", "surface"),
+            "zoomout": ("full", "fast", "none"),
+            "mass": ("lumped", "consistent"),
+        }
+        for name, allowed in choices.items():
+            if getattr(self, name) not in allowed:
+                raise VolFMapsError(f"options.{name} must be one of {allowed}, got {getattr(self, name)!r}")
+        if self.preset not in PRESETS:
+            raise VolFMapsError(f"options.preset must be one of {sorted(PRESETS)}, got {self.preset!r}")
+        for name in ("n_eigen", "k_init", "k_final", "zoomout_step", "fast_samples", "n_descriptors",
+                     "descriptor_subsample", "orthoprods_k"):
+            if int(getattr(self, name)) < 1:
+                raise VolFMapsError(f"options.{name} must be a positive integer")
+        if self.k_init < 2 or self.k_init > self.k_final:
+            raise VolFMapsError(f"need 2 <= k_init <= k_final, got {self.k_init} and {self.k_final}")
+        if self.basis == "lbo" and self.k_final > self.n_eigen:
+            raise VolFMapsError(
+                f"k_final={self.k_final} is larger than the basis (n_eigen={self.n_eigen}): "
+                "raise n_eigen or lower k_final"
+            )
+        if self.k_init > self.n_eigen:
+            raise VolFMapsError(f"k_init={self.k_init} is larger than n_eigen={self.n_eigen}")
+        lm = None
+        if self.correspondence == "landmarks":
+            if self.landmarks is None:
+                raise VolFMapsError("correspondence='landmarks' needs options.landmarks as (m, 2) pairs")
+            lm = np.asarray(self.landmarks)
+            if lm.ndim != 2 or lm.shape[1] != 2 or len(lm) == 0 or not np.issubdtype(lm.dtype, np.integer):
+                raise VolFMapsError(f"options.landmarks must be (m, 2) integer pairs, got shape {lm.shape}")
+        return replace(self, landmarks=lm)
+
+
+@dataclass(eq=False)
+class MatchResult:
+    """What :func:`match` computed.
+
+    Attributes
+    ----------
+    surface_map : (n_target_surface,) int ndarray
+        For each vertex of the TARGET input surface, the matched vertex of the SOURCE input
+        surface (for tet-mesh inputs: of their boundary surfaces).
+    volume_map : (n_target_tet,) int ndarray or None
+        The same for tet vertices (None when ``space="surface"``).
+    C : (k_final, k_final) float ndarray
+        Functional map from source to target functions (``C_12`` convention).
+    C_init : (k_init, k_init) float ndarray
+    source_tets, target_tets : TetMesh or None
+    source_surface, target_surface : TriMesh
+    source_basis, target_basis : Basis
+        The bases ZoomOut worked in.
+    source_embedding, target_embedding : SurfaceEmbedding or None
+    transferred_volume : TetMesh or None
+        The source tet mesh with vertices placed in the target (Alg. 1).
+    diagnostics : dict
+        Timings per stage (s), sizes, ||C||_O, ||C||_L, flipped tets and volume ratios.
+    """
+
+    surface_map: np.ndarray
+    volume_map: np.ndarray | None
+    C: np.ndarray
+    C_init: np.ndarray
+    source_tets: TetMesh | None
+    target_tets: TetMesh | None
+    source_surface: TriMesh
+    target_surface: TriMesh
+    source_basis: Basis
+    target_basis: Basis
+    source_embedding: SurfaceEmbedding | None
+    target_embedding: SurfaceEmbedding | None
+    transferred_volume: TetMesh | None
+    diagnostics: dict
+
+
+def _landmark_vertices(embedding: SurfaceEmbedding | None, surface_ids: np.ndarray) -> np.ndarray:
+    if embedding is None:
+        return surface_ids
+    w = embedding.weights[surface_ids]
+    return embedding.vertex_ids[surface_ids, np.argmax(w, axis=1)]
+
+
+def _zoom_basis(lbo: Basis, vertices: np.ndarray, options: MatchOptions) -> Basis:
+    if options.basis == "lbo":
+        return lbo
+    if options.basis == "cmh":
+        return cmh_from_lbo(lbo, vertices, options.k_final - 3)
+    return orthoprods_from_lbo(lbo, options.orthoprods_k, 2)
+
+
+def match(
+    source: TriMesh | TetMesh,
+    target: TriMesh | TetMesh,
+    options: MatchOptions | None = None,
+    progress: ProgressCallback | None = None,
+    cancel: CancelFlag = None,
+) -> MatchResult:
+    """Dense correspondence from ``source`` to ``target`` through volumetric functional maps.
+
+    Parameters
+    ----------
+    source, target : TriMesh or TetMesh
+        Two surfaces (tetrahedralised here) or two tet meshes (used as they are).
+    options : MatchOptions, optional
+        Paper defaults when omitted.
+    progress, cancel
+        See :mod:`core.progress`. Cancelling raises :class:`core.Cancelled`; nothing is returned.
+
+    Returns
+    -------
+    MatchResult
+    """
+    options = (options or MatchOptions()).validated()
+    report = Reporter(progress, cancel)
+    timings: dict[str, float] = {}
+    clock = time.perf_counter()
+
+    def lap(stage: str) -> None:
+        nonlocal clock
+        now = time.perf_counter()
+        timings[stage] = round(now - clock, 4)
+        clock = now
+
+    for name, mesh in (("source", source), ("target", target)):
+        if not isinstance(mesh, (TriMesh, TetMesh)):
+            raise VolFMapsError(f"the {name} must be a TriMesh or a TetMesh, got {type(mesh).__name__}")
+    if type(source) is not type(target):
+        raise VolFMapsError("give two surfaces or two tet meshes, not one of each")
+
+    # 1. volumes and the surfaces maps are reported on
+    if isinstance(source, TetMesh):
+        tets = [source.oriented(), target.oriented()]
+        surfaces = [t.boundary.surface for t in tets]
+        embeddings = [embed_surface(s, t) for s, t in zip(surfaces, tets)]
+    else:
+        surfaces = [source, target]
+        if options.space == "volume":
+            tets, embeddings = [], []
+            for i, s in enumerate(surfaces):
+                t, e = tetrahedralize(s, options.preset, progress=report.sub(0.15 * i, 0.15 * (i + 1)))
+                tets.append(t)
+                embeddings.append(e)
+        else:
+            tets, embeddings = [None, None], [None, None]
+    lap("tetrahedralize")
+    domains = tets if options.space == "volume" else surfaces
+    if domains[0].n_components() != domains[1].n_components():
+        raise VolFMapsError(
+            f"the shapes have different numbers of connected components ({domains[0].n_components()} "
+            f"vs {domains[1].n_components()}); functional maps need matching components: remove "
+            "loose parts or pick a preset that closes them"
+        )
+    identity_on = domains if isinstance(source, TetMesh) or options.space == "surface" else surfaces
+    if options.correspondence == "identity" and identity_on[0].n_vertices != identity_on[1].n_vertices:
+        raise VolFMapsError(
+            f"correspondence='identity' needs the same vertex numbering, but the shapes have "
+            f"{identity_on[0].n_vertices} and {identity_on[1].n_vertices} vertices"
+        )
+    landmarks = options.landmarks
+    if landmarks is not None:
+        for col, s in enumerate(surfaces):
+            if landmarks[:, col].min() < 0 or landmarks[:, col].max() >= s.n_vertices:
+                raise VolFMapsError(
+                    f"landmark column {col} must index the {('source', 'target')[col]} surface "
+                    f"(0..{s.n_vertices - 1})"
+                )
+
+    # 2. bases
+    n_eigen = min(options.n_eigen, min(d.n_vertices for d in domains) - 1)
+    if options.k_final > n_eigen and options.basis == "lbo":
+        raise VolFMapsError(f"the meshes are too small for k_final={options.k_final} (max {n_eigen})")
+    lbos = []
+    for i, d in enumerate(domains):
+        lbos.append(eigen_basis(d, n_eigen, mass=options.mass,
+                                progress=report.sub(0.3 + 0.2 * i, 0.5 + 0.2 * i)))
+    lap("eigenbasis")
+    bases = [_zoom_basis(b, d.vertices, options) for b, d in zip(lbos, domains)]
+    k_final = min(options.k_final, bases[0].size, bases[1].size)
+    lap("basis")
+
+    # functions on the reported surfaces
+    def on_surface(i: int, phi: np.ndarray) -> np.ndarray:
+        return phi if embeddings[i] is None else embeddings[i].interpolate(phi)
+
+    # 3. initial map
+    report(0.72, "initial functional map")
+    k0 = options.k_init
+    if options.correspondence == "identity" and identity_on is domains:
+        C0 = pointmap_to_fmap(np.arange(domains[1].n_vertices), bases[0].functions[:, :k0],
+                              bases[1].functions[:, :k0], bases[1].mass)
+    elif options.correspondence == "identity":  # same surfaces, different tet meshes: fit on them
+        weights = np.asarray(laplacian(surfaces[1])[1].diagonal())
+        C0 = weighted_lstsq(on_surface(1, bases[1].functions[:, :k0]),
+                            on_surface(0, bases[0].functions[:, :k0]), weights)
+    else:
+        lm_vol = None
+        if landmarks is not None:
+            lm_vol = np.column_stack([_landmark_vertices(embeddings[c], landmarks[:, c]) for c in (0, 1)])
+        descr = [
+            default_descriptors(lbos[c], None if lm_vol is None else lm_vol[:, c], options.n_descriptors,
+                                None, options.descriptor_subsample)
+            for c in (0, 1)
+        ]
+        orient = [None, None]
+        if options.orientation_weight > 0:
+            orient = [_orientation_ops(domains[c], lbos[c], descr[c], k0) for c in (0, 1)]
+        terms = fmap_energy_terms(lbos[0], lbos[1], descr[0], descr[1], k0, k0, orient[0], orient[1])
+        weights = replace(options.weights, orientation=options.orientation_weight)
+        C0 = optimize_fmap(terms, constant_column(lbos[0], lbos[1], k0), weights, report=report)
+        if options.icp_iterations:
+            C0 = icp_refine(C0, lbos[0].functions[:, :k0], lbos[1].functions[:, :k0],
+                            options.icp_iterations, report)
+        if options.basis != "lbo":  # re-express the initial map in the ZoomOut basis
+            p2p = fmap_to_pointmap(C0, lbos[0].functions[:, :k0], lbos[1].functions[:, :k0], report)
+            C0 = pointmap_to_fmap(p2p, bases[0].functions[:, :k0], bases[1].functions[:, :k0],
+                                  bases[1].mass)
+    lap("initial_map")
+
+    # 4. ZoomOut
+    if options.zoomout == "none" or k_final <= k0:
+        C = C0
+        k_final = k0
+    elif options.zoomout == "full":
+        C, _ = zoomout(C0, bases[0], bases[1], k_final, options.zoomout_step,
+                       progress=report.sub(0.75, 0.9))
+    else:
+        samples = [farthest_point_sampling(d.vertices, options.fast_samples) for d in domains]
+        C, _ = fast_zoomout(C0, bases[0], bases[1], k_final, samples[0], samples[1],
+                            options.zoomout_step, progress=report.sub(0.75, 0.9))
+    lap("zoomout")
+
+    # 5. point maps (Alg. 3: the surface map searches only the surfaces' values)
+    report(0.9, "point maps")
+    phi = [b.functions[:, :k_final] for b in bases]
+    surface_map = fmap_to_pointmap(C, on_surface(0, phi[0]), on_surface(1, phi[1]), report)
+    volume_map = fmap_to_pointmap(C, phi[0], phi[1], report) if options.space == "volume" else None
+    lap("pointmaps")
+
+    # 6. Alg. 1: the source volume placed in the target
+    transferred = None
+    diagnostics: dict = {}
+    if options.space == "volume" and options.transfer_volume:
+        p2p_12 = fmap_to_pointmap(C.T, phi[1], phi[0], report)  # each source vertex -> target
+        C_nm = pointmap_to_fmap(p2p_12, phi[1], phi[0], bases[0].mass)
+        transferred = connectivity_transfer(tets[0], tets[1], bases[0], bases[1], C_nm)
+        ratio = transferred.signed_volumes / tets[0].signed_volumes
+        diagnostics.update(
+            flipped_tets=int((ratio <= 0).sum()),
+            flipped_fraction=float((ratio <= 0).mean()),
+            volume_ratio_min=float(ratio.min()),
+            volume_ratio_max=float(ratio.max()),
+        )
+    lap("transfer_volume")
+    k_lbo = min(k_final, lbos[0].size, lbos[1].size)
+    C_lbo = C if options.basis == "lbo" else pointmap_to_fmap(
+        volume_map if volume_map is not None else surface_map,
+        lbos[0].functions[:, :k_lbo], lbos[1].functions[:, :k_lbo], lbos[1].mass)
+    diagnostics.update(
+        timings=timings,
+        total_seconds=round(sum(timings.values()), 3),
+        sizes={
+            "source_tet_vertices": None if tets[0] is None else tets[0].n_vertices,
+            "target_tet_vertices": None if tets[1] is None else tets[1].n_vertices,
+            "source_tets": None if tets[0] is None else tets[0].n_tets,
+            "target_tets": None if tets[1] is None else tets[1].n_tets,
+            "source_surface_vertices": surfaces[0].n_vertices,
+            "target_surface_vertices": surfaces[1].n_vertices,
+            "k_init": k0,
+            "k_final": k_final,
+            "n_eigen": n_eigen,
+        },
+        fmap_orthogonality=fmap_orthogonality(C_lbo),
+        fmap_laplacian_commutativity=fmap_laplacian_commutativity(
+            C_lbo, lbos[0].evals[:k_lbo], lbos[1].evals[:k_lbo]
+        ),
+        options={f.name: _jsonable(getattr(options, f.name)) for f in fields(options)},
+    )
+    report(1.0, "match done")
+    return MatchResult(
+        surface_map=surface_map,
+        volume_map=volume_map,
+        C=C,
+        C_init=C0,
+        source_tets=tets[0],
+        target_tets=tets[1],
+        source_surface=surfaces[0],
+        target_surface=surfaces[1],
+        source_basis=bases[0],
+        target_basis=bases[1],
+        source_embedding=embeddings[0],
+        target_embedding=embeddings[1],
+        transferred_volume=transferred,
+        diagnostics=diagnostics,
+    )
+
+
+def _orientation_ops(mesh: TriMesh | TetMesh, lbo: Basis, descr: np.ndarray, k: int) -> list:
+    grads = gradient_operator(mesh)
+    phi = lbo.functions[:, :k]
+    if isinstance(mesh, TetMesh):
+        return [orientation_operator(mesh, phi, descr[:, j], descr[:, (j + 1) % descr.shape[1]], grads)
+                for j in range(descr.shape[1])]
+    return [orientation_operator(mesh, phi, descr[:, j], None, grads) for j in range(descr.shape[1])]
+
+
+def _jsonable(value):
+    if isinstance(value, np.ndarray):
+        return value.tolist()
+    if isinstance(value, FmapEnergyWeights):
+        return {f.name: getattr(value, f.name) for f in fields(value)}
+    return value

@@ -1,0 +1,141 @@
+"""Point maps and functional maps: conversions both ways, and nearest neighbours in spectral space.
+
+Conventions (as pyFM): ``C_12`` is a ``(k2, k1)`` functional map that transfers functions from
+shape 1 to shape 2; it corresponds to a point map ``p2p_21`` of shape ``(n2,)`` giving, for every
+vertex of shape 2, a vertex of shape 1 (functions move by pull-back: ``f2 = f1[p2p_21]``).
+"""
+
+from __future__ import annotations
+
+import numpy as np
+import scipy.sparse as sp
+from scipy.spatial import cKDTree
+
+from .errors import VolFMapsError
+from .progress import Reporter
+
+__all__ = [
+    "nearest_neighbors",
+    "pointmap_to_fmap",
+    "fmap_to_pointmap",
+    "pullback_matrix",
+    "farthest_point_sampling",
+]
+
+#: Up to this dimension a kd-tree is used; above it exact brute force by BLAS in chunks
+#: (kd-trees degrade to brute force in 20-200 dimensions and are slower than a matrix product).
+KDTREE_MAX_DIM = 12
+
+
+def nearest_neighbors(
+    queries: np.ndarray, points: np.ndarray, chunk: int = 4096, report: Reporter | None = None
+) -> np.ndarray:
+    """Index of the nearest row of ``points`` for every row of ``queries`` (Euclidean).
+
+    Parameters
+    ----------
+    queries : (q, d) float ndarray
+    points : (p, d) float ndarray
+    chunk : int
+        Query rows per BLAS block in the brute-force path.
+
+    Returns
+    -------
+    (q,) int ndarray
+    """
+    queries = np.ascontiguousarray(queries, dtype=np.float64)
+    points = np.ascontiguousarray(points, dtype=np.float64)
+    if queries.shape[1] != points.shape[1]:
+        raise VolFMapsError(f"dimension mismatch: queries {queries.shape}, points {points.shape}")
+    if queries.shape[1] <= KDTREE_MAX_DIM:
+        return cKDTree(points).query(queries)[1].astype(np.int64)
+    sq = np.einsum("ij,ij->i", points, points)
+    out = np.empty(len(queries), dtype=np.int64)
+    for start in range(0, len(queries), chunk):
+        if report is not None:
+            report.check()
+        q = queries[start : start + chunk]
+        # |q - p|^2 = |q|^2 - 2 q.p + |p|^2; |q|^2 does not change the argmin
+        out[start : start + chunk] = np.argmin(sq[None, :] - 2.0 * (q @ points.T), axis=1)
+    return out
+
+
+def pullback_matrix(p2p_21: np.ndarray, n1: int) -> sp.csr_matrix:
+    """(n2, n1) sparse matrix ``P`` with ``P f1 = f1[p2p_21]``."""
+    p2p_21 = np.asarray(p2p_21, dtype=np.int64)
+    n2 = len(p2p_21)
+    return sp.csr_matrix((np.ones(n2), (np.arange(n2), p2p_21)), shape=(n2, n1))
+
+
+def pointmap_to_fmap(
+    p2p_21: np.ndarray,
+    phi1: np.ndarray,
+    phi2: np.ndarray,
+    mass2: sp.spmatrix | None = None,
+) -> np.ndarray:
+    """Functional map ``C_12`` of a point map: ``C = Phi2^+ P Phi1``.
+
+    Parameters
+    ----------
+    p2p_21 : (n2,) int ndarray
+    phi1 : (n1, k1) float ndarray
+    phi2 : (n2, k2) float ndarray
+    mass2 : (n2, n2) sparse matrix, optional
+        With it the pseudo-inverse is the mass-weighted projection ``Phi2^T A2`` (exact for an
+        A2-orthonormal ``phi2``: the paper's ``Phi^+`` on a volume); without, least squares.
+
+    Returns
+    -------
+    (k2, k1) float ndarray
+    """
+    pulled = phi1[np.asarray(p2p_21, dtype=np.int64)]
+    if mass2 is not None:
+        return phi2.T @ (mass2 @ pulled)
+    return np.linalg.lstsq(phi2, pulled, rcond=None)[0]
+
+
+def fmap_to_pointmap(
+    C_12: np.ndarray, phi1: np.ndarray, phi2: np.ndarray, report: Reporter | None = None
+) -> np.ndarray:
+    """Point map ``p2p_21`` of a functional map: nearest neighbour of ``Phi2`` rows in ``Phi1 C^T``.
+
+    Parameters
+    ----------
+    C_12 : (k2, k1) float ndarray
+    phi1 : (n1, k1) float ndarray
+        Shape 1's functions (only the vertices that may be matched, e.g. boundary traces).
+    phi2 : (n2, k2) float ndarray
+
+    Returns
+    -------
+    (n2,) int ndarray
+        Indices into the rows of ``phi1``.
+    """
+    k2, k1 = C_12.shape
+    return nearest_neighbors(phi2[:, :k2], phi1[:, :k1] @ C_12.T, report=report)
+
+
+def farthest_point_sampling(
+    points: np.ndarray, n_samples: int, first: int = 0
+) -> np.ndarray:
+    """Farthest-point samples of a point set (Euclidean), deterministic from ``first``.
+
+    Parameters
+    ----------
+    points : (n, d) float ndarray
+    n_samples : int
+    first : int
+
+    Returns
+    -------
+    (min(n_samples, n),) int ndarray
+    """
+    n = len(points)
+    n_samples = int(min(n_samples, n))
+    chosen = np.empty(n_samples, dtype=np.int64)
+    chosen[0] = first
+    dist = np.linalg.norm(points - points[first], axis=1)
+    for i in range(1, n_samples):  # one vectorised distance update per sample
+        chosen[i] = int(np.argmax(dist))
+        np.minimum(dist, np.linalg.norm(points - points[chosen[i]], axis=1), out=dist)
+    return chosen

@@ -1,0 +1,241 @@
+"""Functional maps: descriptors, energy gradients, conversions, ZoomOut, the three algorithms."""
+
+import numpy as np
+import pytest
+from conftest import data_file
+from scipy.optimize import check_grad
+
+from core import MatchOptions, TetMesh, VolFMapsError, cmh_basis, eigen_basis, match, metrics, read_mesh
+from core.descriptors import hks, wkm, wks
+from core.fmap import FmapEnergyWeights, _energy_and_grad, fmap_energy_terms
+from core.gradients import gradient_operator, orientation_operator
+from core.pointmap import (
+    farthest_point_sampling,
+    fmap_to_pointmap,
+    nearest_neighbors,
+    pointmap_to_fmap,
+)
+from core.shapes import ball_tet_mesh, icosphere, twisted_bar
+from core.transfer import (
+    boundary_fmap,
+    connectivity_transfer,
+    coordinate_extrapolation,
+    transfer_labels,
+    transfer_signal,
+)
+
+
+@pytest.fixture(scope="module")
+def bar_pair():
+    rest, bent = twisted_bar((24, 6, 6), twist=np.pi / 2, bend=np.pi / 3)
+    return rest, bent
+
+
+def test_nearest_neighbors_brute_force_matches_kdtree():
+    rng = np.random.default_rng(0)
+    pts, q = rng.normal(size=(500, 30)), rng.normal(size=(300, 30))
+    ref = np.argmin(((q[:, None] - pts[None]) ** 2).sum(-1), axis=1)
+    assert np.array_equal(nearest_neighbors(q, pts, chunk=64), ref)
+    assert np.array_equal(nearest_neighbors(q[:, :3], pts[:, :3]),
+                          np.argmin(((q[:, None, :3] - pts[None, :, :3]) ** 2).sum(-1), axis=1))
+
+
+def test_identity_pointmap_round_trip():
+    ball = ball_tet_mesh(6)
+    b = eigen_basis(ball, 30)
+    C = pointmap_to_fmap(np.arange(ball.n_vertices), b.functions, b.functions, b.mass)
+    assert np.allclose(C, np.eye(30), atol=1e-10)
+    assert np.array_equal(fmap_to_pointmap(C, b.functions, b.functions), np.arange(ball.n_vertices))
+
+
+def test_descriptors_shapes_and_normalisation():
+    b = eigen_basis(icosphere(3), 40)
+    for d in (hks(b, 16), wks(b, 16), wkm(b, [0, 5], 20, subsample=5)):
+        assert np.isfinite(d).all()
+        assert np.allclose(np.einsum("ij,ij->j", d, b.mass @ d), 1.0)
+    assert wkm(b, [0, 5], 20, subsample=5).shape == (b.n_vertices, 8)
+    with pytest.raises(VolFMapsError, match="landmark"):
+        wkm(b, [b.n_vertices])
+    # a round sphere: WKS is (nearly) the same at every vertex
+    d = wks(b, 16)
+    assert d.std(axis=0).max() < 0.1 * np.abs(d).mean()
+
+
+def test_energy_gradient_is_exact(bar_pair):
+    rest, bent = bar_pair
+    b1, b2 = eigen_basis(rest, 12), eigen_basis(bent, 12)
+    d1, d2 = wks(b1, 5), wks(b2, 5)
+    ops = [orientation_operator(m, b.functions, d[:, 0], d[:, 1])
+           for m, b, d in ((rest, b1, d1), (bent, b2, d2))]
+    terms = fmap_energy_terms(b1, b2, d1, d2, 8, 8, [ops[0]], [ops[1]])
+    w = FmapEnergyWeights(0.1, 1.0, 1e-3, 0.5)
+    x0 = np.random.default_rng(1).normal(size=64)
+
+    def f(x):
+        return _energy_and_grad(x.reshape(8, 8), terms, w)[0]
+
+    def g(x):
+        return _energy_and_grad(x.reshape(8, 8), terms, w)[1].ravel()
+
+    assert check_grad(f, g, x0) < 1e-6 * max(1.0, np.linalg.norm(g(x0)))
+
+
+def test_orientation_operator_flips_sign_under_reflection():
+    ball = ball_tet_mesh(5)
+    v = ball.vertices * [1.0, 0.8, 0.6]
+    v[:, 0] += 0.3 * v[:, 1] ** 2  # no mirror symmetry left in x
+    mesh = TetMesh(v, ball.tets)
+    mirrored = TetMesh(mesh.vertices * [-1.0, 1.0, 1.0], mesh.tets)
+    b = eigen_basis(mesh, 10)
+    f1, f2 = mesh.vertices[:, 1] ** 2, mesh.vertices[:, 2]
+    O = orientation_operator(mesh, b.functions, f1, f2)
+    Om = orientation_operator(mirrored, b.functions, f1, f2)
+    assert np.allclose(Om, -O) and np.abs(O).max() > 1e-6
+    assert len(gradient_operator(icosphere(1))) == 3
+
+
+def test_alg1_and_alg2_on_a_known_deformation(bar_pair):
+    rest, bent = bar_pair
+    bm, bn = cmh_basis(rest, 60, replace_last=False), cmh_basis(bent, 60, replace_last=False)
+    C_nm = bm.functions.T @ (bm.mass @ bn.functions)  # ground truth: the identity correspondence
+    R = connectivity_transfer(rest, bent, bm, bn, C_nm)
+    scale = np.cbrt(bent.volume)
+    assert np.linalg.norm(R.vertices - bent.vertices, axis=1).mean() < 0.02 * scale
+    assert metrics.flipped_tets(R, rest) == 0.0
+    nb = len(rest.boundary.vertex_ids)
+    Cb = boundary_fmap(rest, bent, bm, bn, np.arange(nb))
+    assert np.linalg.norm(connectivity_transfer(rest, bent, bm, bn, Cb).vertices - bent.vertices,
+                          axis=1).mean() < 0.03 * scale
+    X = coordinate_extrapolation(rest, bm, bent.vertices[bent.boundary.vertex_ids])
+    assert np.linalg.norm(X.vertices - bent.vertices, axis=1).mean() < 0.03 * scale
+    assert metrics.flipped_tets(X, rest) == 0.0
+
+
+def test_cactus_coordinate_transfer_beats_the_reference(cactus):
+    a, b = cactus
+    a = TetMesh(a.vertices / np.sqrt(a.boundary.surface.area), a.tets)
+    b = TetMesh(b.vertices / np.sqrt(b.boundary.surface.area), b.tets)
+    bm, bn = cmh_basis(a, 250, replace_last=False), cmh_basis(b, 250, replace_last=False)
+    C = bm.functions.T @ (bm.mass @ bn.functions)
+    R = connectivity_transfer(a, b, bm, bn, C)
+    d = np.linalg.norm(R.vertices - b.vertices, axis=1)
+    assert d.mean() < 1.172e-3  # the reference's coordinate transfer: 1.172e-3, 0 inverted
+    assert metrics.flipped_tets(R, a) == 0.0
+    X = coordinate_extrapolation(a, bm, b.vertices[b.boundary.vertex_ids])
+    dx = np.linalg.norm(X.vertices - b.vertices, axis=1)
+    assert dx.mean() < 1.1 * 1.263e-3  # within 10% of the reference's Alg. 2 (1.263e-3)
+    assert metrics.flipped_tets(X, a) == 0.0
+
+
+def test_signal_and_label_transfer(bar_pair):
+    rest, bent = bar_pair
+    b1, b2 = eigen_basis(rest, 40), eigen_basis(bent, 40)
+    C = pointmap_to_fmap(np.arange(bent.n_vertices), b1.functions, b2.functions, b2.mass)
+    f = np.cos(rest.vertices[:, 0])  # smooth along the bar
+    g = transfer_signal(f, b1, b2, C)
+    assert np.abs(g - f).mean() < 0.02
+    labels = (rest.vertices[:, 0] > 2.0).astype(int) + 5
+    assert (transfer_labels(labels, np.arange(bent.n_vertices)) == labels).all()
+    functional = transfer_labels(labels, None, b1, b2, C)
+    assert (functional == labels).mean() > 0.95 and set(np.unique(functional)) == {5, 6}
+
+
+@pytest.mark.parametrize("basis", ["lbo", "cmh", "orthoprods"])
+def test_match_with_landmarks_finds_the_deformation(bar_pair, basis):
+    rest, bent = bar_pair
+    surf = rest.boundary.surface
+    lm = farthest_point_sampling(surf.vertices, 6)
+    opts = MatchOptions(correspondence="landmarks", landmarks=np.column_stack([lm, lm]), n_eigen=60,
+                        k_final=40, basis=basis, orthoprods_k=10)
+    r = match(rest, bent, opts)
+    vol_err = metrics.geodesic_error(r.volume_map, np.arange(bent.n_vertices), rest)
+    surf_err = metrics.geodesic_error(r.surface_map, np.arange(surf.n_vertices), surf)
+    limit = 0.05 if basis == "orthoprods" else 0.02  # 55 functions only, measured 0.038
+    assert vol_err.mean() < limit and surf_err.mean() < limit
+    if basis == "orthoprods":
+        assert r.diagnostics["flipped_fraction"] < 0.05
+    else:
+        assert r.diagnostics["flipped_tets"] == 0
+    assert set(r.diagnostics["timings"]) >= {"eigenbasis", "initial_map", "zoomout", "pointmaps"}
+
+
+def test_match_identity_fast_zoomout_and_determinism(bar_pair):
+    rest, bent = bar_pair
+    opts = MatchOptions(correspondence="identity", n_eigen=60, k_final=40, zoomout="fast", fast_samples=300)
+    r1, r2 = match(rest, bent, opts), match(rest, bent, opts)
+    assert np.array_equal(r1.surface_map, r2.surface_map) and np.array_equal(r1.C, r2.C)
+    err = metrics.geodesic_error(r1.volume_map, np.arange(bent.n_vertices), rest)
+    assert err.mean() < 0.02
+    assert metrics.coverage(r1.volume_map, rest) > 0.8
+    assert 0.8 < metrics.continuity(r1.volume_map, rest, bent) < 1.5
+    assert metrics.dirichlet_energy(np.arange(bent.n_vertices), rest, bent) == pytest.approx(
+        metrics.dirichlet_energy(np.arange(bent.n_vertices), rest, bent))
+
+
+def test_match_on_surfaces_through_tetrahedralisation():
+    pytest.importorskip("scipy")
+    src = icosphere(3)
+    tgt = icosphere(3)
+    tgt = type(tgt)(tgt.vertices * [1.3, 1.0, 0.8], tgt.faces)
+    r = match(src, tgt, MatchOptions(correspondence="identity", n_eigen=40, k_final=30, preset="draft"))
+    assert r.surface_map.shape == (tgt.n_vertices,)
+    assert r.source_embedding is not None and r.transferred_volume.n_tets == r.source_tets.n_tets
+    err = metrics.euclidean_error(r.surface_map, np.arange(tgt.n_vertices), src.vertices)
+    assert err.mean() < 0.15
+
+
+@pytest.mark.parametrize(
+    "opts, match_text",
+    [
+        (dict(correspondence="magic"), "correspondence"),
+        (dict(k_final=300), "larger than the basis"),
+        (dict(k_init=50, k_final=40), "k_init"),
+        (dict(correspondence="landmarks"), "needs options.landmarks"),
+        (dict(correspondence="landmarks", landmarks=[[0, 1, 2]]), r"\(m, 2\)"),
+        (dict(correspondence="landmarks", landmarks=[[0, 10**6]]), "landmark column 1"),
+        (dict(preset="ultra"), "preset"),
+    ],
+)
+def test_bad_options_are_rejected(bar_pair, opts, match_text):
+    rest, bent = bar_pair
+    with pytest.raises(VolFMapsError, match=match_text):
+        match(rest, bent, MatchOptions(**{"n_eigen": 60, "k_final": 40, **opts}))
+
+
+def test_shape_mismatches_are_rejected(bar_pair):
+    rest, bent = bar_pair
+    two = TetMesh(np.vstack([bent.vertices, bent.vertices + 10]),
+                  np.vstack([bent.tets, bent.tets + bent.n_vertices]))
+    with pytest.raises(VolFMapsError, match="connected components"):
+        match(rest, two, MatchOptions(n_eigen=60, k_final=40))
+    with pytest.raises(VolFMapsError, match="same vertex numbering"):
+        match(rest, ball_tet_mesh(6), MatchOptions(correspondence="identity", n_eigen=60, k_final=40))
+    with pytest.raises(VolFMapsError, match="two surfaces or two tet meshes"):
+        match(rest, rest.boundary.surface)
+
+
+def test_cancel_stops_match_quickly(bar_pair):
+    import time
+
+    from core import Cancelled
+
+    rest, bent = bar_pair
+    calls = []
+
+    def progress(f, msg):
+        calls.append((time.perf_counter(), f))
+
+    start = time.perf_counter()
+    with pytest.raises(Cancelled):
+        match(rest, bent, MatchOptions(n_eigen=60, k_final=40), progress=progress,
+              cancel=lambda: len(calls) > 3)
+    assert time.perf_counter() - start < 5.0
+
+
+def test_faust_same_connectivity_through_the_volume():
+    src = read_mesh(data_file("surface/faust/tr_reg_090.off"))
+    tgt = read_mesh(data_file("surface/faust/tr_reg_089.off"))
+    lm = farthest_point_sampling(tgt.vertices, 5)
+    r = match(src, tgt, MatchOptions(correspondence="landmarks", landmarks=np.column_stack([lm, lm])))
+    err = metrics.euclidean_error(r.surface_map, np.arange(tgt.n_vertices), src.vertices).mean()
+    assert err < 0.15  # metres; the numbers against the surface pipeline are in docs/matching.md
