@@ -9,6 +9,7 @@ the surface LBO instead, for comparison.
 
 from __future__ import annotations
 
+import hashlib
 import time
 from dataclasses import dataclass, field, fields, replace
 
@@ -33,9 +34,9 @@ from .pointmap import farthest_point_sampling, fmap_to_pointmap, pointmap_to_fma
 from .progress import CancelFlag, ProgressCallback, Reporter
 from .spectral_metrics import fmap_laplacian_commutativity, fmap_orthogonality
 from .tetrahedralize import PRESETS, SurfaceEmbedding, embed_surface, tetrahedralize
-from .transfer import connectivity_transfer, weighted_lstsq
+from .transfer import connectivity_transfer, coordinate_extrapolation, weighted_lstsq
 
-__all__ = ["MatchOptions", "MatchResult", "match"]
+__all__ = ["MatchOptions", "MatchResult", "match", "mesh_digest"]
 
 
 @dataclass(frozen=True)
@@ -149,6 +150,8 @@ class MatchResult:
     surface_map : (n_target_surface,) int ndarray
         For each vertex of the TARGET input surface, the matched vertex of the SOURCE input
         surface (for tet-mesh inputs: of their boundary surfaces).
+    source_surface_map : (n_source_surface,) int ndarray
+        The other direction: for each source surface vertex, a target surface vertex.
     volume_map : (n_target_tet,) int ndarray or None
         The same for tet vertices (None when ``space="surface"``).
     C : (k_final, k_final) float ndarray
@@ -161,11 +164,14 @@ class MatchResult:
     source_embedding, target_embedding : SurfaceEmbedding or None
     transferred_volume : TetMesh or None
         The source tet mesh with vertices placed in the target (Alg. 1).
+    extrapolated_volume : TetMesh or None
+        The source tet mesh fitted to the target boundary and extended inside (Alg. 2).
     diagnostics : dict
         Timings per stage (s), sizes, ||C||_O, ||C||_L, flipped tets and volume ratios.
     """
 
     surface_map: np.ndarray
+    source_surface_map: np.ndarray
     volume_map: np.ndarray | None
     C: np.ndarray
     C_init: np.ndarray
@@ -178,6 +184,7 @@ class MatchResult:
     source_embedding: SurfaceEmbedding | None
     target_embedding: SurfaceEmbedding | None
     transferred_volume: TetMesh | None
+    extrapolated_volume: TetMesh | None
     diagnostics: dict
 
 
@@ -196,12 +203,34 @@ def _zoom_basis(lbo: Basis, vertices: np.ndarray, options: MatchOptions) -> Basi
     return orthoprods_from_lbo(lbo, options.orthoprods_k, 2)
 
 
+def mesh_digest(mesh: TriMesh | TetMesh) -> str:
+    """A content hash of a mesh's arrays (vertex positions and elements)."""
+    h = hashlib.sha1()
+    h.update(np.ascontiguousarray(mesh.vertices).tobytes())
+    cells = mesh.tets if isinstance(mesh, TetMesh) else mesh.faces
+    h.update(np.ascontiguousarray(cells).tobytes())
+    h.update(type(mesh).__name__.encode())
+    return h.hexdigest()
+
+
+def _cached(cache: dict | None, key: tuple, hits: list, compute):
+    if cache is None:
+        return compute()
+    if key in cache:
+        hits.append(key[0])
+        return cache[key]
+    value = compute()
+    cache[key] = value
+    return value
+
+
 def match(
     source: TriMesh | TetMesh,
     target: TriMesh | TetMesh,
     options: MatchOptions | None = None,
     progress: ProgressCallback | None = None,
     cancel: CancelFlag = None,
+    cache: dict | None = None,
 ) -> MatchResult:
     """Dense correspondence from ``source`` to ``target`` through volumetric functional maps.
 
@@ -213,6 +242,10 @@ def match(
         Paper defaults when omitted.
     progress, cancel
         See :mod:`core.progress`. Cancelling raises :class:`core.Cancelled`; nothing is returned.
+    cache : dict, optional
+        A dict the caller keeps between calls: tetrahedralisations and eigenbases are stored in it
+        under content hashes of the meshes and the options they depend on, and reused when the
+        same mesh comes again (``diagnostics["cache_hits"]`` lists what was reused).
 
     Returns
     -------
@@ -220,6 +253,7 @@ def match(
     """
     options = (options or MatchOptions()).validated()
     report = Reporter(progress, cancel)
+    hits: list = []
     timings: dict[str, float] = {}
     clock = time.perf_counter()
 
@@ -245,7 +279,9 @@ def match(
         if options.space == "volume":
             tets, embeddings = [], []
             for i, s in enumerate(surfaces):
-                t, e = tetrahedralize(s, options.preset, progress=report.sub(0.15 * i, 0.15 * (i + 1)))
+                sub = report.sub(0.15 * i, 0.15 * (i + 1))
+                t, e = _cached(cache, ("tetrahedralize", mesh_digest(s), options.preset), hits,
+                               lambda s=s, sub=sub: tetrahedralize(s, options.preset, progress=sub))
                 tets.append(t)
                 embeddings.append(e)
         else:
@@ -279,8 +315,9 @@ def match(
         raise VolFMapsError(f"the meshes are too small for k_final={options.k_final} (max {n_eigen})")
     lbos = []
     for i, d in enumerate(domains):
-        lbos.append(eigen_basis(d, n_eigen, mass=options.mass,
-                                progress=report.sub(0.3 + 0.2 * i, 0.5 + 0.2 * i)))
+        sub = report.sub(0.3 + 0.2 * i, 0.5 + 0.2 * i)
+        lbos.append(_cached(cache, ("eigenbasis", mesh_digest(d), n_eigen, options.mass), hits,
+                            lambda d=d, sub=sub: eigen_basis(d, n_eigen, mass=options.mass, progress=sub)))
     lap("eigenbasis")
     bases = [_zoom_basis(b, d.vertices, options) for b, d in zip(lbos, domains)]
     k_final = min(options.k_final, bases[0].size, bases[1].size)
@@ -341,22 +378,30 @@ def match(
     report(0.9, "point maps")
     phi = [b.functions[:, :k_final] for b in bases]
     surface_map = fmap_to_pointmap(C, on_surface(0, phi[0]), on_surface(1, phi[1]), report)
+    # the other direction, for retopology: C_21 ~ C^T for a near-orthogonal map
+    source_surface_map = fmap_to_pointmap(C.T, on_surface(1, phi[1]), on_surface(0, phi[0]), report)
     volume_map = fmap_to_pointmap(C, phi[0], phi[1], report) if options.space == "volume" else None
     lap("pointmaps")
 
     # 6. Alg. 1: the source volume placed in the target
-    transferred = None
+    transferred = extrapolated = None
     diagnostics: dict = {}
     if options.space == "volume" and options.transfer_volume:
         p2p_12 = fmap_to_pointmap(C.T, phi[1], phi[0], report)  # each source vertex -> target
         C_nm = pointmap_to_fmap(p2p_12, phi[1], phi[0], bases[0].mass)
         transferred = connectivity_transfer(tets[0], tets[1], bases[0], bases[1], C_nm)
+        # Alg. 2: the source boundary fitted to the target boundary positions it maps to
+        bnd0, bnd1 = tets[0].boundary.vertex_ids, tets[1].boundary.vertex_ids
+        boundary_map = fmap_to_pointmap(C.T, phi[1][bnd1], phi[0][bnd0], report)
+        extrapolated = coordinate_extrapolation(tets[0], bases[0],
+                                                tets[1].vertices[bnd1[boundary_map]])
         ratio = transferred.signed_volumes / tets[0].signed_volumes
         diagnostics.update(
             flipped_tets=int((ratio <= 0).sum()),
             flipped_fraction=float((ratio <= 0).mean()),
             volume_ratio_min=float(ratio.min()),
             volume_ratio_max=float(ratio.max()),
+            extrapolation_flipped_tets=int((extrapolated.signed_volumes <= 0).sum()),
         )
     lap("transfer_volume")
     k_lbo = min(k_final, lbos[0].size, lbos[1].size)
@@ -365,6 +410,7 @@ def match(
         lbos[0].functions[:, :k_lbo], lbos[1].functions[:, :k_lbo], lbos[1].mass)
     diagnostics.update(
         timings=timings,
+        cache_hits=hits,
         total_seconds=round(sum(timings.values()), 3),
         sizes={
             "source_tet_vertices": None if tets[0] is None else tets[0].n_vertices,
@@ -386,6 +432,7 @@ def match(
     report(1.0, "match done")
     return MatchResult(
         surface_map=surface_map,
+        source_surface_map=source_surface_map,
         volume_map=volume_map,
         C=C,
         C_init=C0,
@@ -398,6 +445,7 @@ def match(
         source_embedding=embeddings[0],
         target_embedding=embeddings[1],
         transferred_volume=transferred,
+        extrapolated_volume=extrapolated,
         diagnostics=diagnostics,
     )
 

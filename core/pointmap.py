@@ -28,7 +28,7 @@ KDTREE_MAX_DIM = 12
 
 
 def nearest_neighbors(
-    queries: np.ndarray, points: np.ndarray, chunk: int = 4096, report: Reporter | None = None
+    queries: np.ndarray, points: np.ndarray, chunk: int | None = None, report: Reporter | None = None
 ) -> np.ndarray:
     """Index of the nearest row of ``points`` for every row of ``queries`` (Euclidean).
 
@@ -36,8 +36,8 @@ def nearest_neighbors(
     ----------
     queries : (q, d) float ndarray
     points : (p, d) float ndarray
-    chunk : int
-        Query rows per BLAS block in the brute-force path.
+    chunk : int, optional
+        Query rows per BLAS block in the brute-force path (default: about 128 MB of distances).
 
     Returns
     -------
@@ -51,6 +51,7 @@ def nearest_neighbors(
         return cKDTree(points).query(queries)[1].astype(np.int64)
     sq = np.einsum("ij,ij->i", points, points)
     out = np.empty(len(queries), dtype=np.int64)
+    chunk = chunk or max(64, int(16_000_000 // max(len(points), 1)))
     for start in range(0, len(queries), chunk):
         if report is not None:
             report.check()

@@ -239,3 +239,16 @@ def test_faust_same_connectivity_through_the_volume():
     r = match(src, tgt, MatchOptions(correspondence="landmarks", landmarks=np.column_stack([lm, lm])))
     err = metrics.euclidean_error(r.surface_map, np.arange(tgt.n_vertices), src.vertices).mean()
     assert err < 0.15  # metres; the numbers against the surface pipeline are in docs/matching.md
+
+
+def test_cache_reuses_bases_and_gives_the_same_result(bar_pair):
+    rest, bent = bar_pair
+    cache = {}
+    opts = MatchOptions(correspondence="identity", n_eigen=60, k_final=40)
+    first = match(rest, bent, opts, cache=cache)
+    second = match(rest, bent, opts, cache=cache)
+    assert first.diagnostics["cache_hits"] == [] and second.diagnostics["cache_hits"] == ["eigenbasis"] * 2
+    assert np.array_equal(first.surface_map, second.surface_map)
+    assert second.diagnostics["timings"]["eigenbasis"] < first.diagnostics["timings"]["eigenbasis"]
+    assert first.extrapolated_volume.n_tets == rest.n_tets
+    assert first.source_surface_map.shape == (rest.boundary.surface.n_vertices,)
