@@ -1,48 +1,280 @@
-"""The extension package loads and registers inside Blender (through the bpy wheel)."""
+"""The extension inside Blender (the bpy wheel): registration, operators, data written, undo, errors."""
 
-import importlib.util
-import os
-import sys
-import tempfile
-import types
+import json
 
+import numpy as np
 import pytest
-from conftest import ROOT
+from blender_helpers import load_extension
+from conftest import ROOT, data_file
 
-os.environ.setdefault("BLENDER_USER_RESOURCES", tempfile.mkdtemp(prefix="volfmaps_blender_"))
 bpy = pytest.importorskip("bpy")
 
 
-def load_extension(name="bl_ext_test.volfmaps"):
-    parent = types.ModuleType("bl_ext_test")
-    parent.__path__ = []
-    sys.modules.setdefault("bl_ext_test", parent)
-    spec = importlib.util.spec_from_file_location(
-        name, ROOT / "__init__.py", submodule_search_locations=[str(ROOT)]
-    )
-    module = importlib.util.module_from_spec(spec)
-    sys.modules[name] = module
-    spec.loader.exec_module(module)
-    return module
+@pytest.fixture(scope="module")
+def ext():
+    module = load_extension()
+    module.register()
+    yield module
+    module.unregister()
 
 
-def test_register_unregister_and_core_inside_blender():
-    ext = load_extension()
-    ext.register()
-    try:
-        status = ext.volfmaps_addon.core_status()
-        assert status["core"] == "0.1.0" and status["pytetwild"] != "unknown"
-        # the bundled core is the extension's own package, reached by relative import
-        assert sys.modules["bl_ext_test.volfmaps.core"].__file__.startswith(str(ROOT))
-    finally:
-        ext.unregister()
+@pytest.fixture()
+def scene(ext):
+    """A fresh empty scene per test; the add-on's session caches cleared."""
+    bpy.ops.wm.read_homefile(use_empty=True)
+    sys_state = __import__(f"{ext.__name__}.volfmaps_addon.state", fromlist=["clear"])
+    sys_state.clear()
+    return bpy.context.scene
+
+
+def add_sphere(name, location=(0, 0, 0), scale=(1, 1, 1), subdivisions=3):
+    bpy.ops.mesh.primitive_ico_sphere_add(subdivisions=subdivisions, location=location, scale=scale)
+    obj = bpy.context.active_object
+    obj.name = name
+    return obj
+
+
+def pair(scene, deform=True):
+    src = add_sphere("Src")
+    tgt = add_sphere("Tgt", location=(3, 0, 0), scale=(1.3, 1.0, 0.8) if deform else (1, 1, 1))
+    bpy.context.view_layer.update()
+    s = scene.volfmaps
+    s.source, s.target = src, tgt
+    s.correspondence = "identity"
+    s.preset = "draft"
+    s.n_eigen, s.k_final = 40, 30
+    return src, tgt
+
+
+def test_register_unregister_and_core_inside_blender(ext):
+    status = ext.volfmaps_addon.core_status()
+    assert status["core"] == "0.1.0" and status["pytetwild"] != "unknown"
+    import sys
+
+    assert sys.modules[f"{ext.__name__}.core"].__file__.startswith(str(ROOT))
+    assert hasattr(bpy.types.Scene, "volfmaps")
+    for op in ("tetrahedralize", "match", "transfer_volume", "transfer_attributes",
+               "show_correspondence", "retopologize"):
+        assert hasattr(bpy.ops.volfmaps, op)
 
 
 def test_manifest_is_valid_toml_with_the_public_id():
-    try:
-        import tomllib
-    except ImportError:  # Python < 3.11
-        pytest.skip("tomllib needs Python 3.11")
+    import tomllib
+
     data = tomllib.loads((ROOT / "blender_manifest.toml").read_text())
     assert data["id"] == "volfmaps" and data["type"] == "add-on"
     assert not data["tagline"].endswith((".", "!", "?"))
+
+
+def test_tetrahedralize_writes_a_tet_object_and_points_and_keeps_the_input(scene, ext):
+    src = add_sphere("Ball")
+    bridge = __import__(f"{ext.__name__}.volfmaps_addon.bridge", fromlist=["x"])
+    before = bridge.mesh_state(src)
+    scene.volfmaps.preset = "draft"
+    assert bpy.ops.volfmaps.tetrahedralize() == {"FINISHED"}
+    tets_obj = bpy.data.objects["Ball_tets"]
+    tets = bridge.object_to_tetmesh(tets_obj)
+    assert (tets.signed_volumes > 0).all() and tets.volume == pytest.approx(4 / 3 * np.pi, rel=0.05)
+    assert len(tets_obj.data.polygons) == 4 * tets.n_tets
+    assert tets_obj.data.attributes["volfmaps_tet"].domain == "FACE"
+    points = bpy.data.objects["Ball_interior"]
+    assert points.type == "POINTCLOUD" and len(points.data.points) == tets.n_vertices - len(
+        tets.boundary.vertex_ids)
+    assert bridge.mesh_state(src) == before
+    report = json.loads(scene.volfmaps.last_report)
+    assert report["tetrahedralize"]["Ball"]["tets"] == tets.n_tets
+
+
+def test_match_is_cached_and_leaves_meshes_unchanged(scene, ext):
+    src, tgt = pair(scene)
+    bridge = __import__(f"{ext.__name__}.volfmaps_addon.bridge", fromlist=["x"])
+    states = bridge.mesh_state(src), bridge.mesh_state(tgt)
+    n_objects = len(bpy.data.objects)
+    assert bpy.ops.volfmaps.match() == {"FINISHED"}
+    first = json.loads(scene.volfmaps.last_report)
+    assert first["reused"] is False
+    assert bpy.ops.volfmaps.match() == {"FINISHED"}
+    assert json.loads(scene.volfmaps.last_report)["reused"] is True
+    assert (bridge.mesh_state(src), bridge.mesh_state(tgt)) == states
+    assert len(bpy.data.objects) == n_objects
+    # an edited mesh is matched again, with the unchanged shape's bases from the core cache
+    tgt.data.vertices[0].co.x += 0.01
+    assert bpy.ops.volfmaps.match() == {"FINISHED"}
+    third = json.loads(scene.volfmaps.last_report)
+    assert third["reused"] is False and "eigenbasis" in third["cache_hits"]
+
+
+def test_transfer_volume_writes_point_cloud_and_tet_objects(scene, ext):
+    src, tgt = pair(scene)
+    assert bpy.ops.volfmaps.transfer_volume() == {"FINISHED"}
+    pts = bpy.data.objects["Src_in_Tgt_points"]
+    assert pts.type == "POINTCLOUD"
+    names = {a.name for a in pts.data.attributes}
+    assert {"volfmaps_source_vertex", "volfmaps_volume_ratio", "volfmaps_flipped"} <= names
+    n = len(pts.data.points)
+    sid = np.zeros(n, dtype=np.int32)
+    pts.data.attributes["volfmaps_source_vertex"].data.foreach_get("value", sid)
+    assert np.array_equal(sid, np.arange(n))
+    pos = np.zeros(n * 3, dtype=np.float32)
+    pts.data.attributes["position"].data.foreach_get("vector", pos)
+    centre = pos.reshape(-1, 3).mean(axis=0)
+    assert np.allclose(centre, [3, 0, 0], atol=0.1)  # placed inside the target
+    assert "Src_in_Tgt_tets" in bpy.data.objects and "Src_in_Tgt_extrapolated_tets" in bpy.data.objects
+
+
+def test_transfer_attributes_colours_groups_and_uvs(scene, ext):
+    src, tgt = pair(scene, deform=False)
+    me = src.data
+    n = len(me.vertices)
+    co = np.zeros(n * 3, dtype=np.float32)
+    me.vertices.foreach_get("co", co)
+    height = co.reshape(-1, 3)[:, 2]
+    me.attributes.new("height", "FLOAT", "POINT").data.foreach_set("value", height)
+    me.attributes.new("part", "INT", "POINT").data.foreach_set("value", (height > 0).astype(np.int32))
+    vg = src.vertex_groups.new(name="top")
+    vg.add(np.flatnonzero(height > 0.5).tolist(), 1.0, "REPLACE")
+    bridge = __import__(f"{ext.__name__}.volfmaps_addon.bridge", fromlist=["x"])
+    before_src = bridge.mesh_state(src)
+    assert bpy.ops.volfmaps.transfer_attributes() == {"FINISHED"}
+    assert bridge.mesh_state(src) == before_src
+    out = np.zeros(len(tgt.data.vertices), dtype=np.float32)
+    tgt.data.attributes["volfmaps_height"].data.foreach_get("value", out)
+    tco = np.zeros(len(tgt.data.vertices) * 3, dtype=np.float32)
+    tgt.data.vertices.foreach_get("co", tco)
+    assert np.abs(out - tco.reshape(-1, 3)[:, 2]).mean() < 0.05  # same shape: the same heights
+    part = np.zeros(len(tgt.data.vertices), dtype=np.int32)
+    tgt.data.attributes["volfmaps_part"].data.foreach_get("value", part)
+    assert (part == (tco.reshape(-1, 3)[:, 2] > 0)).mean() > 0.95
+    assert "volfmaps_top" in tgt.vertex_groups
+    assert "volfmaps_UVMap" in tgt.data.attributes
+
+
+def test_show_correspondence_and_retopologize(scene, ext):
+    src, tgt = pair(scene, deform=False)
+    assert bpy.ops.volfmaps.show_correspondence() == {"FINISHED"}
+    for obj in (src, tgt):
+        assert obj.data.color_attributes.active_color.name == "volfmaps_correspondence"
+    src_rgb = np.zeros(len(src.data.vertices) * 4, dtype=np.float32)
+    tgt_rgb = np.zeros(len(tgt.data.vertices) * 4, dtype=np.float32)
+    src.data.color_attributes["volfmaps_correspondence"].data.foreach_get("color", src_rgb)
+    tgt.data.color_attributes["volfmaps_correspondence"].data.foreach_get("color", tgt_rgb)
+    assert np.abs(src_rgb - tgt_rgb).mean() < 0.05  # identical spheres: colours carried over
+    assert bpy.ops.volfmaps.retopologize() == {"FINISHED"}
+    wrapped = bpy.data.objects["Src_wrapped_to_Tgt"]
+    assert len(wrapped.data.vertices) == len(src.data.vertices)
+    assert len(wrapped.data.polygons) == len(src.data.polygons)
+    co = np.zeros(len(wrapped.data.vertices) * 3, dtype=np.float32)
+    wrapped.data.vertices.foreach_get("co", co)
+    assert np.allclose(co.reshape(-1, 3).mean(axis=0), [3, 0, 0], atol=0.05)
+
+
+def test_undo_restores_the_scene(scene, ext):
+    src, tgt = pair(scene)
+    bpy.ops.ed.undo_push(message="before")
+    before = sorted(o.name for o in bpy.data.objects)
+    assert bpy.ops.volfmaps.transfer_volume() == {"FINISHED"}
+    assert len(bpy.data.objects) > len(before)
+    bpy.ops.ed.undo_push(message="volfmaps.transfer_volume")  # what the UI does after an UNDO operator
+    bpy.ops.ed.undo()
+    assert sorted(o.name for o in bpy.data.objects) == before
+
+
+def test_error_paths_report_and_change_nothing(scene, ext):
+    s = scene.volfmaps
+    with pytest.raises(RuntimeError, match="Pick a source and a target"):
+        bpy.ops.volfmaps.match()
+    with pytest.raises(RuntimeError, match="Select at least one mesh"):
+        bpy.ops.volfmaps.tetrahedralize()
+    src = add_sphere("Only")
+    s.source = s.target = None
+    with pytest.raises(RuntimeError, match="Pick a source and a target"):
+        bpy.ops.volfmaps.match()
+    # an empty mesh as target
+    empty = bpy.data.objects.new("Empty", bpy.data.meshes.new("Empty"))
+    scene.collection.objects.link(empty)
+    s.source, s.target = src, empty
+    n = len(bpy.data.objects)
+    with pytest.raises(RuntimeError, match="has no faces"):
+        bpy.ops.volfmaps.match()
+    assert len(bpy.data.objects) == n
+    # a non-mesh object cannot even be picked; selected, it is ignored by the selection default
+    bpy.ops.object.camera_add()
+    s.source = s.target = None
+    for o in bpy.data.objects:
+        o.select_set(o.type == "CAMERA")
+    with pytest.raises(RuntimeError, match="Pick a source and a target"):
+        bpy.ops.volfmaps.match()
+    # loose parts on one side only: different component counts
+    src2 = add_sphere("Two")
+    bpy.ops.mesh.primitive_cube_add(location=(0, 0, 5))
+    cube = bpy.context.active_object
+    for o in bpy.data.objects:
+        o.select_set(o in (src2, cube))
+    bpy.context.view_layer.objects.active = src2
+    bpy.ops.object.join()
+    s.source, s.target = src2, src
+    s.correspondence, s.preset, s.n_eigen, s.k_final = "auto", "draft", 40, 30
+    with pytest.raises(RuntimeError, match="connected components"):
+        bpy.ops.volfmaps.match()
+
+
+def test_ngons_are_triangulated(scene, ext):
+    bpy.ops.mesh.primitive_cylinder_add(vertices=16)  # two 16-gons as caps
+    cyl = bpy.context.active_object
+    bridge = __import__(f"{ext.__name__}.volfmaps_addon.bridge", fromlist=["x"])
+    mesh = bridge.object_to_trimesh(cyl)
+    assert mesh.n_faces == 16 * 2 + 2 * 14 and mesh.n_vertices == 32
+
+
+def test_linked_library_mesh_cannot_be_written(scene, ext, tmp_path):
+    lib = tmp_path / "lib.blend"
+    add_sphere("LibSphere")
+    bpy.ops.wm.save_as_mainfile(filepath=str(lib))
+    bpy.ops.wm.read_homefile(use_empty=True)
+    with bpy.data.libraries.load(str(lib), link=True) as (data_from, data_to):
+        data_to.objects = ["LibSphere"]
+    linked = data_to.objects[0]
+    bpy.context.scene.collection.objects.link(linked)
+    src = add_sphere("Local")
+    s = bpy.context.scene.volfmaps
+    s.source, s.target = src, linked
+    s.correspondence, s.preset, s.n_eigen, s.k_final = "identity", "draft", 40, 30
+    with pytest.raises(RuntimeError, match="linked from a library"):
+        bpy.ops.volfmaps.show_correspondence()
+
+
+def test_headless_command_on_generated_files(scene, ext, tmp_path):
+    from core import write_mesh
+    from core.shapes import icosphere
+
+    sphere = icosphere(3)
+    write_mesh(tmp_path / "a.obj", sphere)
+    write_mesh(tmp_path / "b.ply", type(sphere)(sphere.vertices * [1.2, 1, 0.9], sphere.faces))
+    cli = __import__(f"{ext.__name__}.volfmaps_addon.cli", fromlist=["main"])
+    out, rep = tmp_path / "out.blend", tmp_path / "r.json"
+    code = cli.main(["match", str(tmp_path / "a.obj"), str(tmp_path / "b.ply"), "--output", str(out),
+                     "--report", str(rep), "--preset", "draft", "--correspondence", "identity",
+                     "--n-eigen", "40", "--k-final", "30"])
+    assert code == 0 and out.is_file()
+    report = json.loads(rep.read_text())
+    assert report["source"] == "a" and report["target"] == "b"
+    bpy.ops.wm.open_mainfile(filepath=str(out))
+    assert "a_in_b_points" in bpy.data.objects and "volfmaps_correspondence" in bpy.data.objects["b"].data.attributes
+    # from a .blend
+    code = cli.main(["tetrahedralize", f"{out}:a", "--output", str(tmp_path / "t.blend"), "--preset", "draft"])
+    assert code == 0
+    assert cli.main(["match", "/nonexistent.obj", str(tmp_path / "b.ply"), "--output", str(out)]) == 1
+    with pytest.raises(SystemExit):
+        cli.main(["--help"])
+
+
+def test_headless_command_on_faust(scene, ext, tmp_path):
+    a = data_file("surface/faust/tr_reg_090.off")
+    b = data_file("surface/faust/tr_reg_089.off")
+    cli = __import__(f"{ext.__name__}.volfmaps_addon.cli", fromlist=["main"])
+    out, rep = tmp_path / "f.blend", tmp_path / "f.json"
+    code = cli.main(["match", str(a), str(b), "--output", str(out), "--report", str(rep),
+                     "--correspondence", "identity"])
+    assert code == 0
+    report = json.loads(rep.read_text())
+    assert report["sizes"]["target_surface_vertices"] == 6890

@@ -1,8 +1,8 @@
 """The Blender side of VolFMaps: the only package that imports bpy.
 
-This first version registers nothing but checks, at registration, that the bundled core and its
-compiled dependencies (scipy, pytetwild) import inside Blender. Operators, the sidebar panel and
-the headless command come with the Blender issue.
+Split as MolecularNodes does: ``properties`` (scene settings), ``operators`` (the ``volfmaps.*``
+operators), ``panels`` (the sidebar tab), ``cli`` (the headless command), ``bridge`` (bpy <-> core
+arrays), ``jobs`` (worker thread + modal progress), ``state`` (session caches).
 """
 
 from __future__ import annotations
@@ -28,12 +28,40 @@ def core_status() -> dict:
 
 
 def register() -> None:
-    """Register the add-on (nothing to register yet; idempotent)."""
-    global _registered
+    """Register properties, operators, the panel and the ``volfmaps`` command (idempotent)."""
+    global _registered, _cli_handle
+    if _registered:
+        return
+    import bpy
+
+    from . import cli, operators, panels, properties
+
+    properties.register()
+    operators.register()
+    panels.register()
+    _cli_handle = None
+    if hasattr(bpy.utils, "register_cli_command"):
+        _cli_handle = bpy.utils.register_cli_command("volfmaps", cli.main)
     _registered = True
+
+
+_cli_handle = None
 
 
 def unregister() -> None:
     """Undo :func:`register`."""
-    global _registered
+    global _registered, _cli_handle
+    if not _registered:
+        return
+    import bpy
+
+    from . import operators, panels, properties, state
+
+    if _cli_handle is not None:
+        bpy.utils.unregister_cli_command(_cli_handle)
+        _cli_handle = None
+    panels.unregister()
+    operators.unregister()
+    properties.unregister()
+    state.clear()
     _registered = False

@@ -1,0 +1,132 @@
+"""Headless command line: ``blender -b --command volfmaps SUBCOMMAND ...``.
+
+Subcommands:
+
+- ``tetrahedralize MESH --output OUT.blend [--report R.json] [--preset P]``
+- ``match SOURCE TARGET --output OUT.blend [--report R.json] [options]``: also writes the
+  transferred volume and the correspondence colours
+- ``transfer SOURCE TARGET --output OUT.blend [--attributes a,b]``: match, then transfer attributes
+
+MESH, SOURCE and TARGET are mesh files (.obj, .ply, .stl, .off, .mesh, ...) or ``file.blend:Object``.
+The same entry point runs from a Python interpreter that imports bpy:
+``python tools/volfmaps_cli.py match SOURCE TARGET --output OUT.blend``.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import sys
+from pathlib import Path
+
+import bpy
+
+from ..core import VolFMapsError, read_mesh
+from ..core.mesh import TetMesh
+from .bridge import new_mesh_object
+
+
+def _parser() -> argparse.ArgumentParser:
+    p = argparse.ArgumentParser(
+        prog="blender -b --command volfmaps",
+        description="Volumetric functional maps: tetrahedralise, match and transfer between meshes.",
+    )
+    sub = p.add_subparsers(dest="command", required=True, metavar="COMMAND")
+
+    def common(sp, pair: bool):
+        if pair:
+            sp.add_argument("source", help="source mesh file or file.blend:Object")
+            sp.add_argument("target", help="target mesh file or file.blend:Object")
+        else:
+            sp.add_argument("mesh", help="mesh file or file.blend:Object")
+        sp.add_argument("--output", "-o", required=True, help="write the resulting scene to this .blend")
+        sp.add_argument("--report", "-r", help="write a JSON report to this file")
+        sp.add_argument("--preset", choices=["draft", "balanced", "fine"], default="balanced",
+                        help="tetrahedralisation resolution (default: balanced)")
+        sp.add_argument("--keep-scene", action="store_true",
+                        help="add to the current scene instead of starting from an empty one")
+
+    t = sub.add_parser("tetrahedralize", help="fill a mesh with tetrahedra")
+    common(t, pair=False)
+    for name, help_text in (("match", "dense correspondence, volume transfer and colours"),
+                            ("transfer", "match, then transfer attributes onto the target")):
+        m = sub.add_parser(name, help=help_text)
+        common(m, pair=True)
+        m.add_argument("--basis", choices=["lbo", "cmh", "orthoprods"], default="lbo")
+        m.add_argument("--correspondence", choices=["auto", "identity", "landmarks"], default="auto")
+        m.add_argument("--landmark-prefix", default="landmark",
+                       help="vertex-group prefix of landmark pairs (with --correspondence landmarks)")
+        m.add_argument("--n-eigen", type=int, default=200)
+        m.add_argument("--k-final", type=int, default=120)
+        m.add_argument("--zoomout", choices=["full", "fast"], default="full")
+        if name == "transfer":
+            m.add_argument("--attributes", default="", help="comma-separated names (default: all)")
+    return p
+
+
+def load_object(spec: str):
+    """A mesh object from a mesh file or ``file.blend:Object``, linked into the current scene."""
+    if ".blend:" in spec:
+        path, name = spec.rsplit(":", 1)
+        if not Path(path).is_file():
+            raise VolFMapsError(f"no such .blend file: {path}")
+        try:
+            with bpy.data.libraries.load(path, link=False) as (src, dst):
+                if name not in src.objects:
+                    raise VolFMapsError(f"{path} has no object named {name!r} (it has: {', '.join(src.objects)})")
+                dst.objects = [name]
+        except (OSError, ValueError) as exc:
+            raise VolFMapsError(f"cannot read {path}: {exc}") from None
+        obj = dst.objects[0]
+        bpy.context.scene.collection.objects.link(obj)
+        return obj
+    mesh = read_mesh(spec)
+    surface = mesh.boundary.surface if isinstance(mesh, TetMesh) else mesh
+    return new_mesh_object(Path(spec).stem, surface.vertices, surface.faces)
+
+
+def _run(op, **kwargs) -> None:
+    result = op(**kwargs)
+    if "FINISHED" not in result:
+        raise VolFMapsError(f"{op.idname_py()} did not finish: {result}")
+
+
+def main(argv: list[str] | None = None) -> int:
+    """Entry point of ``--command volfmaps``; returns the process exit code."""
+    args = _parser().parse_args(sys.argv[1:] if argv is None else argv)
+    if not args.keep_scene:
+        bpy.ops.wm.read_homefile(use_empty=True)
+    scene = bpy.context.scene
+    settings = scene.volfmaps
+    try:
+        if args.command == "tetrahedralize":
+            obj = load_object(args.mesh)
+            settings.preset = args.preset
+            for o in scene.objects:
+                o.select_set(o is obj)
+            bpy.context.view_layer.objects.active = obj
+            _run(bpy.ops.volfmaps.tetrahedralize)
+        else:
+            source, target = load_object(args.source), load_object(args.target)
+            settings.source, settings.target = source, target
+            settings.preset = args.preset
+            settings.basis = args.basis
+            settings.correspondence = args.correspondence
+            settings.landmark_prefix = args.landmark_prefix
+            settings.n_eigen = args.n_eigen
+            settings.k_final = args.k_final
+            settings.zoomout = args.zoomout
+            _run(bpy.ops.volfmaps.match)
+            _run(bpy.ops.volfmaps.transfer_volume)
+            _run(bpy.ops.volfmaps.show_correspondence)
+            if args.command == "transfer":
+                _run(bpy.ops.volfmaps.transfer_attributes, names=args.attributes)
+        report = settings.report_dict()
+        bpy.ops.wm.save_as_mainfile(filepath=str(Path(args.output).resolve()))
+        if args.report:
+            Path(args.report).write_text(json.dumps(report, indent=2, default=float))
+        print(f"volfmaps {args.command}: wrote {args.output}")
+        return 0
+    except (VolFMapsError, RuntimeError) as exc:
+        print(f"volfmaps {args.command}: error: {exc}", file=sys.stderr)
+        return 1

@@ -1,0 +1,447 @@
+"""The add-on's operators (``volfmaps.*``). All are REGISTER + UNDO; none modifies the user's meshes
+except for adding ``volfmaps_*`` attributes when the operator's job is to write them."""
+
+from __future__ import annotations
+
+import json
+
+import bpy
+import numpy as np
+from bpy.props import BoolProperty, EnumProperty, StringProperty
+
+from ..core import match, tetrahedralize
+from ..core.pipeline import mesh_digest
+from ..core.transfer import weighted_lstsq
+from . import state
+from .bridge import (
+    PREFIX,
+    BlenderInputError,
+    check_mesh_object,
+    new_point_cloud,
+    object_to_trimesh,
+    set_attribute,
+    set_color_attribute,
+    tetmesh_to_object,
+)
+from .jobs import AsyncOperatorMixin
+
+# --------------------------------------------------------------------------------------------
+# inputs
+
+
+def resolve_pair(context):
+    """(source, target) from the panel's pickers, else from the selection (active = target)."""
+    settings = context.scene.volfmaps
+    source, target = settings.source, settings.target
+    if source is None or target is None:
+        selected = [o for o in context.selected_objects if o.type == "MESH"]
+        active = context.active_object if context.active_object in selected else None
+        if target is None:
+            target = active or (selected[-1] if selected else None)
+        if source is None:
+            others = [o for o in selected if o is not target]
+            source = others[0] if others else None
+    return source, target
+
+
+def pair_problem(context) -> str | None:
+    """Why the pair operators cannot run now, or None."""
+    if not hasattr(context.scene, "volfmaps"):
+        return "VolFMaps is not registered"
+    source, target = resolve_pair(context)
+    if source is None or target is None:
+        return "Pick a source and a target mesh (or select two meshes: the active one is the target)"
+    if source == target:
+        return "Source and target must be different objects"
+    for role, obj in (("source", source), ("target", target)):
+        if obj.type != "MESH":
+            return f"The {role} '{obj.name}' is not a mesh"
+    return None
+
+
+def landmark_pairs(source, target, prefix: str) -> np.ndarray:
+    """(m, 2) int: for vertex groups named ``prefix*`` on both meshes, their first vertices."""
+    def first_vertices(obj):
+        names = {g.index: g.name for g in obj.vertex_groups if g.name.startswith(prefix)}
+        found: dict[str, int] = {}
+        for v in obj.data.vertices:  # landmark groups are tiny; this runs once per match
+            for g in v.groups:
+                name = names.get(g.group)
+                if name is not None and g.weight > 0 and name not in found:
+                    found[name] = v.index
+        return found
+
+    a, b = first_vertices(source), first_vertices(target)
+    common = sorted(set(a) & set(b))
+    if not common:
+        raise BlenderInputError(
+            f"no landmark pairs: add vertex groups named '{prefix}...' with the same names on both "
+            "meshes, one vertex each"
+        )
+    return np.array([[a[n], b[n]] for n in common], dtype=np.int64)
+
+
+def _store_report(context, payload: dict) -> None:
+    context.scene.volfmaps.last_report = json.dumps(payload, default=float)
+
+
+# --------------------------------------------------------------------------------------------
+# tetrahedralize
+
+
+class VOLFMAPS_OT_tetrahedralize(AsyncOperatorMixin, bpy.types.Operator):
+    """Fill the selected meshes with tetrahedra (fTetWild) and add the tet meshes as new objects"""
+
+    bl_idname = "volfmaps.tetrahedralize"
+    bl_label = "Tetrahedralize"
+    bl_options = {"REGISTER", "UNDO"}
+
+    interior_points: BoolProperty(name="Interior points", default=True,
+                                  description="Also add the interior tet vertices as a point cloud")
+
+    @classmethod
+    def poll(cls, context):
+        if not any(o.type == "MESH" for o in context.selected_objects):
+            cls.poll_message_set("Select at least one mesh object")
+            return False
+        return True
+
+    def prepare(self, context):
+        objs = [o for o in context.selected_objects if o.type == "MESH"]
+        return {"names": [o.name for o in objs],
+                "meshes": [object_to_trimesh(o, "selected mesh") for o in objs],
+                "preset": context.scene.volfmaps.preset}
+
+    def compute(self, payload, progress=None, cancel=None):
+        out = []
+        n = len(payload["meshes"])
+        for i, mesh in enumerate(payload["meshes"]):
+            key = ("tetrahedralize", mesh_digest(mesh), payload["preset"])
+            if key not in state.CORE_CACHE:
+                def sub(f, msg, i=i):
+                    if progress is not None:
+                        progress((i + f) / n, msg)
+                state.CORE_CACHE[key] = tetrahedralize(mesh, payload["preset"], progress=sub, cancel=cancel)
+            out.append(state.CORE_CACHE[key])
+        return out
+
+    def finish(self, context, payload, result):
+        summary = {}
+        for name, (tets, emb) in zip(payload["names"], result):
+            tetmesh_to_object(f"{name}_tets", tets)
+            if self.interior_points:
+                inner = np.setdiff1d(np.arange(tets.n_vertices), tets.boundary.vertex_ids)
+                new_point_cloud(f"{name}_interior", tets.vertices[inner],
+                                {PREFIX + "tet_vertex": inner.astype(np.int32)})
+            summary[name] = {"tet_vertices": tets.n_vertices, "tets": tets.n_tets,
+                             "max_surface_distance": float(emb.distance.max())}
+        _store_report(context, {"tetrahedralize": summary})
+        self.report({"INFO"}, "; ".join(f"{k}: {v['tets']} tets" for k, v in summary.items()))
+        return {"FINISHED"}
+
+
+# --------------------------------------------------------------------------------------------
+# match and the operators that use it
+
+
+class _PairOperator(AsyncOperatorMixin):
+    @classmethod
+    def poll(cls, context):
+        problem = pair_problem(context)
+        if problem:
+            cls.poll_message_set(problem)
+            return False
+        return True
+
+    def prepare(self, context):
+        source, target = resolve_pair(context)
+        check_mesh_object(source, "source")
+        check_mesh_object(target, "target", writable=self.writes_target)
+        settings = context.scene.volfmaps
+        landmarks = None
+        if settings.correspondence == "landmarks":
+            landmarks = landmark_pairs(source, target, settings.landmark_prefix)
+        options = settings.match_options(landmarks)
+        src, tgt = object_to_trimesh(source, "source"), object_to_trimesh(target, "target")
+        key = (mesh_digest(src), mesh_digest(tgt), repr(options))
+        return {"source": source.name, "target": target.name, "src": src, "tgt": tgt,
+                "options": options, "key": key}
+
+    writes_target = False
+
+    def compute(self, payload, progress=None, cancel=None):
+        stored = state.MATCHES.get((payload["source"], payload["target"]))
+        if stored is not None and stored.key == payload["key"]:
+            return stored.result, True
+        result = match(payload["src"], payload["tgt"], payload["options"], progress, cancel,
+                       cache=state.CORE_CACHE)
+        return result, False
+
+    def remember(self, context, payload, result, reused: bool) -> None:
+        state.MATCHES[(payload["source"], payload["target"])] = state.StoredMatch(payload["key"], result)
+        d = result.diagnostics
+        _store_report(context, {
+            "source": payload["source"], "target": payload["target"], "reused": reused,
+            "timings": d["timings"], "sizes": d["sizes"], "cache_hits": d["cache_hits"],
+            "fmap_orthogonality": d["fmap_orthogonality"],
+            "fmap_laplacian_commutativity": d["fmap_laplacian_commutativity"],
+            "flipped_tets": d.get("flipped_tets"), "flipped_fraction": d.get("flipped_fraction"),
+        })
+
+
+class VOLFMAPS_OT_match(_PairOperator, bpy.types.Operator):
+    """Compute the dense correspondence from the source to the target (cached per mesh and settings)"""
+
+    bl_idname = "volfmaps.match"
+    bl_label = "Match"
+    bl_options = {"REGISTER", "UNDO"}
+
+    def finish(self, context, payload, result):
+        result, reused = result
+        self.remember(context, payload, result, reused)
+        d = result.diagnostics
+        self.report({"INFO"}, f"matched {payload['source']} -> {payload['target']} in "
+                              f"{0.0 if reused else d['total_seconds']:.1f} s"
+                              f"{' (cached)' if reused else ''}")
+        return {"FINISHED"}
+
+
+class VOLFMAPS_OT_transfer_volume(_PairOperator, bpy.types.Operator):
+    """Place the source's tet mesh inside the target (Alg. 1 and Alg. 2) as new objects"""
+
+    bl_idname = "volfmaps.transfer_volume"
+    bl_label = "Transfer Volume"
+    bl_options = {"REGISTER", "UNDO"}
+
+    def finish(self, context, payload, result):
+        result, reused = result
+        self.remember(context, payload, result, reused)
+        settings = context.scene.volfmaps
+        base = f"{payload['source']}_in_{payload['target']}"
+        for label, vol in (("", result.transferred_volume), ("_extrapolated", result.extrapolated_volume)):
+            ratio = vol.signed_volumes / result.source_tets.signed_volumes
+            per_vertex = np.full(vol.n_vertices, np.inf)
+            np.minimum.at(per_vertex, vol.tets.ravel(), np.repeat(ratio, 4))
+            if settings.output_points:
+                new_point_cloud(base + label + "_points", vol.vertices, {
+                    PREFIX + "source_vertex": np.arange(vol.n_vertices, dtype=np.int32),
+                    PREFIX + "volume_ratio": per_vertex.astype(np.float32),
+                    PREFIX + "flipped": per_vertex <= 0,
+                })
+            if settings.output_tets:
+                obj = tetmesh_to_object(base + label + "_tets", vol)
+                set_attribute(obj.data, PREFIX + "volume_ratio", np.repeat(ratio, 4), "FACE")
+        d = result.diagnostics
+        self.report({"INFO"}, f"volume transferred: {d['flipped_tets']} flipped tets of "
+                              f"{result.source_tets.n_tets}")
+        return {"FINISHED"}
+
+
+_CONTINUOUS = {"FLOAT", "FLOAT_VECTOR", "FLOAT_COLOR", "BYTE_COLOR", "FLOAT2"}
+_DISCRETE = {"INT", "BOOLEAN", "INT8"}
+_FIELD = {"FLOAT": "value", "FLOAT_VECTOR": "vector", "FLOAT_COLOR": "color", "BYTE_COLOR": "color",
+          "FLOAT2": "vector", "INT": "value", "BOOLEAN": "value", "INT8": "value"}
+_WIDTH = {"FLOAT": 1, "FLOAT_VECTOR": 3, "FLOAT_COLOR": 4, "BYTE_COLOR": 4, "FLOAT2": 2, "INT": 1,
+          "BOOLEAN": 1, "INT8": 1}
+
+
+def _surface_functional_transfer(result, values: np.ndarray) -> np.ndarray:
+    """Continuous per-vertex data through the functional map, on the original surfaces."""
+    k = result.C.shape[0]
+    phi_s = result.source_embedding.interpolate(result.source_basis.functions[:, :k]) \
+        if result.source_embedding is not None else result.source_basis.functions[:, :k]
+    phi_t = result.target_embedding.interpolate(result.target_basis.functions[:, :k]) \
+        if result.target_embedding is not None else result.target_basis.functions[:, :k]
+    coef = weighted_lstsq(phi_s, values)
+    return phi_t @ (result.C @ coef)
+
+
+class VOLFMAPS_OT_transfer_attributes(_PairOperator, bpy.types.Operator):
+    """Copy the source's point attributes, colours, vertex groups and UVs onto the target as volfmaps_* data"""
+
+    bl_idname = "volfmaps.transfer_attributes"
+    bl_label = "Transfer Attributes"
+    bl_options = {"REGISTER", "UNDO"}
+
+    writes_target = True
+    continuous: EnumProperty(
+        name="Continuous data",
+        items=[("FUNCTIONAL", "Functional", "Through the functional map: smooth, band-limited"),
+               ("POINTMAP", "Point map", "Copy from the matched vertex: sharp, may be noisy")],
+        default="FUNCTIONAL",
+        description="How colours, weights and other float data are transferred",
+    )
+    names: StringProperty(name="Only", default="",
+                          description="Comma-separated attribute names to transfer (empty: all)")
+
+    def finish(self, context, payload, result):
+        result, reused = result
+        self.remember(context, payload, result, reused)
+        source = bpy.data.objects[payload["source"]]
+        target = bpy.data.objects[payload["target"]]
+        wanted = {n.strip() for n in self.names.split(",") if n.strip()}
+        p2p = result.surface_map
+        src_me, tgt_me = source.data, target.data
+        n_src = len(src_me.vertices)
+        written = []
+        for attr in list(src_me.attributes):
+            if attr.name.startswith(".") or attr.name in ("position",) or attr.name.startswith(PREFIX):
+                continue
+            if wanted and attr.name not in wanted:
+                continue
+            if attr.domain == "POINT" and attr.data_type in _FIELD:
+                width = _WIDTH[attr.data_type]
+                flat = np.empty(n_src * width, dtype=np.float32 if attr.data_type in _CONTINUOUS else
+                                (bool if attr.data_type == "BOOLEAN" else np.int32))
+                attr.data.foreach_get(_FIELD[attr.data_type], flat)
+                values = flat.reshape(n_src, width)
+                if attr.data_type in _CONTINUOUS and self.continuous == "FUNCTIONAL":
+                    out = _surface_functional_transfer(result, values.astype(np.float64))
+                else:
+                    out = values[p2p]
+                name = PREFIX + attr.name
+                if attr.data_type in ("FLOAT_COLOR", "BYTE_COLOR"):
+                    set_color_attribute(tgt_me, name, np.clip(out[:, :3], 0, 1))
+                else:
+                    set_attribute(tgt_me, name, out[:, 0] if width == 1 else out, "POINT")
+                written.append(name)
+            elif attr.domain == "CORNER" and attr.data_type == "FLOAT2":  # UV maps
+                written.append(self._transfer_uv(src_me, tgt_me, attr, p2p))
+        written += self._transfer_vertex_groups(source, target, result, wanted)
+        if not written:
+            self.report({"WARNING"}, f"'{source.name}' has no point attributes, UVs or vertex groups to transfer")
+            return {"CANCELLED"}
+        self.report({"INFO"}, "transferred: " + ", ".join(written))
+        return {"FINISHED"}
+
+    def _transfer_uv(self, src_me, tgt_me, attr, p2p) -> str:
+        n_loops = len(src_me.loops)
+        uv = np.empty(n_loops * 2, dtype=np.float32)
+        attr.data.foreach_get("vector", uv)
+        loop_vertex = np.empty(n_loops, dtype=np.int32)
+        src_me.loops.foreach_get("vertex_index", loop_vertex)
+        corner_of_vertex = np.zeros(len(src_me.vertices), dtype=np.int64)
+        corner_of_vertex[loop_vertex[::-1]] = np.arange(n_loops)[::-1]  # one corner per vertex
+        tgt_loops = np.empty(len(tgt_me.loops), dtype=np.int32)
+        tgt_me.loops.foreach_get("vertex_index", tgt_loops)
+        out = uv.reshape(-1, 2)[corner_of_vertex[p2p[tgt_loops]]]
+        name = PREFIX + attr.name
+        existing = tgt_me.attributes.get(name)
+        if existing is not None:
+            tgt_me.attributes.remove(existing)
+        tgt_me.attributes.new(name, "FLOAT2", "CORNER").data.foreach_set("vector", out.ravel())
+        return name
+
+    def _transfer_vertex_groups(self, source, target, result, wanted) -> list:
+        out = []
+        n_src = len(source.data.vertices)
+        groups = [g for g in source.vertex_groups if not wanted or g.name in wanted]
+        if not groups:
+            return out
+        weights = np.zeros((n_src, len(groups)))
+        column = {g.index: i for i, g in enumerate(groups)}
+        for v in source.data.vertices:  # Blender exposes group weights only per vertex
+            for g in v.groups:
+                if g.group in column:
+                    weights[v.index, column[g.group]] = g.weight
+        moved = np.clip(_surface_functional_transfer(result, weights) if self.continuous == "FUNCTIONAL"
+                        else weights[result.surface_map], 0.0, 1.0)
+        for i, g in enumerate(groups):
+            name = PREFIX + g.name
+            old = target.vertex_groups.get(name)
+            if old is not None:
+                target.vertex_groups.remove(old)
+            vg = target.vertex_groups.new(name=name)
+            levels = np.round(moved[:, i] * 255).astype(int)  # one add() call per weight level
+            for level in np.unique(levels[levels > 0]):
+                vg.add(np.flatnonzero(levels == level).tolist(), level / 255.0, "REPLACE")
+            out.append(name)
+        return out
+
+
+class VOLFMAPS_OT_show_correspondence(_PairOperator, bpy.types.Operator):
+    """Colour both meshes by the source's coordinates carried through the correspondence"""
+
+    bl_idname = "volfmaps.show_correspondence"
+    bl_label = "Show Correspondence"
+    bl_options = {"REGISTER", "UNDO"}
+
+    writes_target = True
+
+    def finish(self, context, payload, result):
+        result, reused = result
+        self.remember(context, payload, result, reused)
+        source = bpy.data.objects[payload["source"]]
+        target = bpy.data.objects[payload["target"]]
+        check_mesh_object(source, "source", writable=True)
+        xyz = payload["src"].vertices
+        lo, hi = xyz.min(axis=0), xyz.max(axis=0)
+        rgb = (xyz - lo) / np.maximum(hi - lo, 1e-12)
+        set_color_attribute(source.data, PREFIX + "correspondence", rgb)
+        set_color_attribute(target.data, PREFIX + "correspondence", rgb[result.surface_map])
+        set_attribute(target.data, PREFIX + "confidence", self._confidence(result), "POINT")
+        set_attribute(target.data, PREFIX + "source_vertex", result.surface_map.astype(np.int32), "POINT")
+        for area in (context.screen.areas if context.screen else []):
+            if area.type == "VIEW_3D":
+                shading = area.spaces.active.shading
+                shading.type = "SOLID"
+                shading.color_type = "VERTEX"
+        self.report({"INFO"}, f"coloured {source.name} and {target.name} ({PREFIX}correspondence)")
+        return {"FINISHED"}
+
+    @staticmethod
+    def _confidence(result) -> np.ndarray:
+        """1 where a target vertex's spectral embedding lies on its match, falling towards 0."""
+        k = result.C.shape[0]
+        def surf(emb, basis):
+            f = basis.functions[:, :k]
+            return f if emb is None else emb.interpolate(f)
+        src = surf(result.source_embedding, result.source_basis) @ result.C.T
+        tgt = surf(result.target_embedding, result.target_basis)
+        d = np.linalg.norm(tgt - src[result.surface_map], axis=1)
+        scale = np.median(np.linalg.norm(tgt, axis=1)) + 1e-300
+        return np.exp(-d / scale).astype(np.float32)
+
+
+class VOLFMAPS_OT_retopologize(_PairOperator, bpy.types.Operator):
+    """New object with the source's topology wrapped onto the target surface"""
+
+    bl_idname = "volfmaps.retopologize"
+    bl_label = "Retopologize"
+    bl_options = {"REGISTER", "UNDO"}
+
+    def finish(self, context, payload, result):
+        result, reused = result
+        self.remember(context, payload, result, reused)
+        source = bpy.data.objects[payload["source"]]
+        positions = payload["tgt"].vertices[result.source_surface_map]
+        me = source.data.copy()  # keeps UVs, groups and materials of the source topology
+        me.name = f"{source.name}_wrapped"
+        me.vertices.foreach_set("co", positions.astype(np.float32).ravel())
+        me.update()
+        obj = bpy.data.objects.new(f"{source.name}_wrapped_to_{payload['target']}", me)
+        context.scene.collection.objects.link(obj)  # identity matrix: positions are world space
+        self.report({"INFO"}, f"created {obj.name}")
+        return {"FINISHED"}
+
+
+CLASSES = (
+    VOLFMAPS_OT_tetrahedralize,
+    VOLFMAPS_OT_match,
+    VOLFMAPS_OT_transfer_volume,
+    VOLFMAPS_OT_transfer_attributes,
+    VOLFMAPS_OT_show_correspondence,
+    VOLFMAPS_OT_retopologize,
+)
+
+
+def register() -> None:
+    """Register the operator classes."""
+    for cls in CLASSES:
+        bpy.utils.register_class(cls)
+
+
+def unregister() -> None:
+    """Unregister the operator classes."""
+    for cls in reversed(CLASSES):
+        bpy.utils.unregister_class(cls)

@@ -1,0 +1,86 @@
+"""The 3D-viewport sidebar tab "VolFMaps"."""
+
+from __future__ import annotations
+
+import bpy
+
+from .operators import resolve_pair
+
+
+class VIEW3D_PT_volfmaps(bpy.types.Panel):
+    """Volumetric functional maps: pick two meshes, match them, transfer."""
+
+    bl_label = "VolFMaps"
+    bl_idname = "VIEW3D_PT_volfmaps"
+    bl_space_type = "VIEW_3D"
+    bl_region_type = "UI"
+    bl_category = "VolFMaps"
+
+    def draw(self, context):
+        layout = self.layout
+        settings = context.scene.volfmaps
+        source, target = resolve_pair(context)
+
+        box = layout.box()
+        box.label(text="Shapes", icon="MESH_DATA")
+        box.prop(settings, "source")
+        box.prop(settings, "target")
+        if settings.source is None or settings.target is None:
+            box.label(text=f"Using selection: {getattr(source, 'name', '-')} -> {getattr(target, 'name', '-')}",
+                      icon="INFO")
+
+        box = layout.box()
+        box.label(text="Method", icon="SETTINGS")
+        box.prop(settings, "preset")
+        box.prop(settings, "basis")
+        row = box.row(align=True)
+        row.prop(settings, "n_eigen")
+        row.prop(settings, "k_final")
+        box.prop(settings, "correspondence")
+        if settings.correspondence == "landmarks":
+            box.prop(settings, "landmark_prefix")
+        box.prop(settings, "zoomout")
+
+        box = layout.box()
+        box.label(text="Run", icon="PLAY")
+        box.operator("volfmaps.tetrahedralize", icon="MESH_ICOSPHERE")
+        box.operator("volfmaps.match", icon="UV_SYNC_SELECT")
+        row = box.row(align=True)
+        row.prop(settings, "output_points")
+        row.prop(settings, "output_tets")
+        box.operator("volfmaps.transfer_volume", icon="OUTLINER_OB_POINTCLOUD")
+        box.operator("volfmaps.transfer_attributes", icon="GROUP_VCOL")
+        box.operator("volfmaps.show_correspondence", icon="COLOR")
+        box.operator("volfmaps.retopologize", icon="MOD_SHRINKWRAP")
+
+        report = settings.report_dict()
+        if report:
+            box = layout.box()
+            box.label(text="Last result", icon="TEXT")
+            for key in ("source", "target"):
+                if key in report:
+                    box.label(text=f"{key}: {report[key]}")
+            for stage, seconds in report.get("timings", {}).items():
+                box.label(text=f"{stage}: {seconds:.2f} s")
+            for key in ("fmap_orthogonality", "fmap_laplacian_commutativity", "flipped_fraction"):
+                if report.get(key) is not None:
+                    box.label(text=f"{key.replace('_', ' ')}: {report[key]:.3f}")
+            if report.get("reused"):
+                box.label(text="reused the cached correspondence", icon="CHECKMARK")
+            for name, info in report.get("tetrahedralize", {}).items():
+                box.label(text=f"{name}: {info['tets']} tets")
+
+
+CLASSES = (VIEW3D_PT_volfmaps,)
+
+
+def register() -> None:
+    """Register the panel."""
+    for cls in CLASSES:
+        bpy.utils.register_class(cls)
+
+
+def unregister() -> None:
+    """Unregister the panel."""
+    for cls in reversed(CLASSES):
+        bpy.utils.unregister_class(cls)

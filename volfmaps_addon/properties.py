@@ -1,0 +1,115 @@
+"""Scene settings of the add-on: ``bpy.types.Scene.volfmaps``."""
+
+from __future__ import annotations
+
+import json
+
+import bpy
+from bpy.props import BoolProperty, EnumProperty, IntProperty, PointerProperty, StringProperty
+
+from ..core import MatchOptions
+
+
+def _is_mesh(self, obj) -> bool:
+    return obj is not None and obj.type == "MESH"
+
+
+class VolFMapsSettings(bpy.types.PropertyGroup):
+    """Inputs and options of the VolFMaps operators."""
+
+    source: PointerProperty(
+        name="Source", type=bpy.types.Object, poll=_is_mesh,
+        description="Mesh whose interior, surface and attributes are transferred (default: the "
+                    "selected mesh that is not active)",
+    )
+    target: PointerProperty(
+        name="Target", type=bpy.types.Object, poll=_is_mesh,
+        description="Mesh that receives the transfer (default: the active mesh)",
+    )
+    preset: EnumProperty(
+        name="Resolution",
+        items=[
+            ("draft", "Draft", "Coarse tet mesh: fastest (about 4 s for a 7k-vertex body)"),
+            ("balanced", "Balanced", "Default tet mesh resolution (about 6 s for a 7k-vertex body)"),
+            ("fine", "Fine", "Finer tet mesh with a tighter envelope: slower, closer to the surface"),
+        ],
+        default="balanced",
+        description="fTetWild tetrahedralisation preset",
+    )
+    basis: EnumProperty(
+        name="Basis",
+        items=[
+            ("lbo", "LBO", "Laplace-Beltrami eigenfunctions of the volume"),
+            ("cmh", "CMH", "Eigenfunctions plus the coordinate functions: robust to topology noise"),
+            ("orthoprods", "Orthoprods", "40 eigenfunctions and their products"),
+        ],
+        default="lbo",
+        description="Function basis the correspondence is refined in",
+    )
+    n_eigen: IntProperty(name="Eigenfunctions", default=200, min=20, max=2000,
+                         description="Eigenfunctions computed per shape (descriptors use them all)")
+    k_final: IntProperty(name="Map size", default=120, min=5, max=1000,
+                         description="Size of the functional map after ZoomOut")
+    correspondence: EnumProperty(
+        name="Correspondence",
+        items=[
+            ("auto", "Automatic", "Find the correspondence from shape descriptors only"),
+            ("identity", "Same connectivity", "Source and target have the same vertex numbering"),
+            ("landmarks", "Landmarks", "Paired vertex groups with the same names on both meshes"),
+        ],
+        default="auto",
+        description="How the initial correspondence is found",
+    )
+    landmark_prefix: StringProperty(
+        name="Group prefix", default="landmark",
+        description="Vertex groups whose names start with this (on both meshes) are landmark pairs",
+    )
+    zoomout: EnumProperty(
+        name="Refinement",
+        items=[("full", "ZoomOut", "Full-resolution ZoomOut"),
+               ("fast", "Fast ZoomOut", "ZoomOut on samples, one full-resolution step at the end")],
+        default="full",
+        description="Spectral refinement of the functional map",
+    )
+    output_points: BoolProperty(name="Point cloud", default=True,
+                                description="Write the transferred volume as a point cloud")
+    output_tets: BoolProperty(name="Tet mesh", default=True,
+                              description="Write the transferred volume as a tet-mesh object")
+    last_report: StringProperty(name="Report", default="", options={"SKIP_SAVE"},
+                                description="JSON summary of the last run")
+
+    def match_options(self, landmarks=None) -> MatchOptions:
+        """The core options these settings stand for."""
+        return MatchOptions(
+            correspondence=self.correspondence,
+            landmarks=landmarks,
+            basis=self.basis,
+            n_eigen=self.n_eigen,
+            k_final=min(self.k_final, self.n_eigen),
+            zoomout=self.zoomout,
+            preset=self.preset,
+        )
+
+    def report_dict(self) -> dict:
+        """The last run's report, parsed ({} when there is none)."""
+        try:
+            return json.loads(self.last_report) if self.last_report else {}
+        except ValueError:
+            return {}
+
+
+CLASSES = (VolFMapsSettings,)
+
+
+def register() -> None:
+    """Register the property group and attach it to every scene."""
+    for cls in CLASSES:
+        bpy.utils.register_class(cls)
+    bpy.types.Scene.volfmaps = PointerProperty(type=VolFMapsSettings)
+
+
+def unregister() -> None:
+    """Remove what :func:`register` added."""
+    del bpy.types.Scene.volfmaps
+    for cls in reversed(CLASSES):
+        bpy.utils.unregister_class(cls)
