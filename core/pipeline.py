@@ -362,16 +362,17 @@ def match(
     lap("initial_map")
 
     # 4. ZoomOut
+    full_map = None  # the map of all vertices ZoomOut computes last: reused as volume_map
     if options.zoomout == "none" or k_final <= k0:
         C = C0
         k_final = k0
     elif options.zoomout == "full":
-        C, _ = zoomout(C0, bases[0], bases[1], k_final, options.zoomout_step,
-                       progress=report.sub(0.75, 0.9))
+        C, full_map = zoomout(C0, bases[0], bases[1], k_final, options.zoomout_step,
+                              progress=report.sub(0.75, 0.9))
     else:
         samples = [farthest_point_sampling(d.vertices, options.fast_samples) for d in domains]
-        C, _ = fast_zoomout(C0, bases[0], bases[1], k_final, samples[0], samples[1],
-                            options.zoomout_step, progress=report.sub(0.75, 0.9))
+        C, full_map = fast_zoomout(C0, bases[0], bases[1], k_final, samples[0], samples[1],
+                                   options.zoomout_step, progress=report.sub(0.75, 0.9))
     lap("zoomout")
 
     # 5. point maps (Alg. 3: the surface map searches only the surfaces' values)
@@ -380,7 +381,9 @@ def match(
     surface_map = fmap_to_pointmap(C, on_surface(0, phi[0]), on_surface(1, phi[1]), report)
     # the other direction, for retopology: C_21 ~ C^T for a near-orthogonal map
     source_surface_map = fmap_to_pointmap(C.T, on_surface(1, phi[1]), on_surface(0, phi[0]), report)
-    volume_map = fmap_to_pointmap(C, phi[0], phi[1], report) if options.space == "volume" else None
+    volume_map = None
+    if options.space == "volume":
+        volume_map = full_map if full_map is not None else fmap_to_pointmap(C, phi[0], phi[1], report)
     lap("pointmaps")
 
     # 6. Alg. 1: the source volume placed in the target

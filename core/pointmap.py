@@ -49,6 +49,11 @@ def nearest_neighbors(
         raise VolFMapsError(f"dimension mismatch: queries {queries.shape}, points {points.shape}")
     if queries.shape[1] <= KDTREE_MAX_DIM:
         return cKDTree(points).query(queries)[1].astype(np.int64)
+    # large searches run the products in float32 (twice the BLAS speed; distances of unit-scale
+    # spectral embeddings stay resolved to ~1e-7, far below the gaps that decide a match)
+    dtype = np.float32 if len(queries) * len(points) > 200_000_000 else np.float64
+    points = points.astype(dtype, copy=False)
+    queries = queries.astype(dtype, copy=False)
     sq = np.einsum("ij,ij->i", points, points)
     out = np.empty(len(queries), dtype=np.int64)
     chunk = chunk or max(64, int(16_000_000 // max(len(points), 1)))

@@ -30,6 +30,12 @@ def _parser() -> argparse.ArgumentParser:
     p = argparse.ArgumentParser(
         prog="blender -b --command volfmaps",
         description="Volumetric functional maps: tetrahedralise, match and transfer between meshes.",
+        epilog="examples:\n"
+               "  blender -b --command volfmaps match a.obj b.obj -o out.blend -r report.json\n"
+               "  blender -b --command volfmaps transfer scene.blend:Body scene.blend:Armor -o out.blend\n"
+               "  blender -b --command volfmaps tetrahedralize bunny.ply -o bunny.blend --preset fine\n"
+               "exit status: 0 on success, 1 on a reported error, 2 on bad arguments",
+        formatter_class=argparse.RawDescriptionHelpFormatter,
     )
     sub = p.add_subparsers(dest="command", required=True, metavar="COMMAND")
 
@@ -52,13 +58,16 @@ def _parser() -> argparse.ArgumentParser:
                             ("transfer", "match, then transfer attributes onto the target")):
         m = sub.add_parser(name, help=help_text)
         common(m, pair=True)
-        m.add_argument("--basis", choices=["lbo", "cmh", "orthoprods"], default="lbo")
-        m.add_argument("--correspondence", choices=["auto", "identity", "landmarks"], default="auto")
+        m.add_argument("--basis", choices=["lbo", "cmh", "orthoprods"], default="lbo",
+                       help="function basis ZoomOut refines in (default: lbo)")
+        m.add_argument("--correspondence", choices=["auto", "identity", "landmarks"], default="auto",
+                       help="descriptors only, same vertex numbering, or paired landmark vertex groups")
         m.add_argument("--landmark-prefix", default="landmark",
                        help="vertex-group prefix of landmark pairs (with --correspondence landmarks)")
-        m.add_argument("--n-eigen", type=int, default=200)
-        m.add_argument("--k-final", type=int, default=120)
-        m.add_argument("--zoomout", choices=["full", "fast"], default="full")
+        m.add_argument("--n-eigen", type=int, default=200, help="eigenfunctions per shape (default: 200)")
+        m.add_argument("--k-final", type=int, default=120, help="functional-map size after ZoomOut (default: 120)")
+        m.add_argument("--zoomout", choices=["full", "fast"], default="full",
+                       help="full-resolution ZoomOut or fast ZoomOut on samples (default: full)")
         if name == "transfer":
             m.add_argument("--attributes", default="", help="comma-separated names (default: all)")
     return p
