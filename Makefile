@@ -14,7 +14,7 @@ PYTEST_FLAGS ?=
 export BLENDER_USER_RESOURCES ?= $(CURDIR)/.blender-user
 export PYTHONDONTWRITEBYTECODE := 1
 
-.PHONY: demo demo-core build test test-313 test-311 test-package bench lint clean
+.PHONY: demo demo-core reproduce build test test-313 test-311 test-package bench lint clean
 
 $(VENV313)/.stamp: requirements/py313.txt requirements/dev.txt
 	$(PY313) -m venv $(VENV313)
@@ -57,6 +57,10 @@ $(VENVPKG)/.stamp: requirements/py313.txt
 test-package: $(VENV313)/.stamp $(VENVPKG)/.stamp
 	$(VENV313)/bin/python tools/build_extension.py --platforms linux-x64 --variants 5.1 --out dist
 	$(VENVPKG)/bin/python tools/check_package_install.py dist/volfmaps-0.1.0-blender5.1-linux_x64.zip
+
+# the supplementary's experiments on ../shared/data -> reports/REPORT.md (plots, tables, timings)
+reproduce: $(VENV313)/.stamp
+	$(VENV313)/bin/python -m core.experiments all --out reports
 
 bench: $(VENV313)/.stamp
 	$(VENV313)/bin/python bench/bench_spectrum.py

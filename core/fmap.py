@@ -281,8 +281,9 @@ def fast_zoomout(
     search2: np.ndarray | None = None,
     progress: ProgressCallback | None = None,
     cancel: CancelFlag = None,
+    full_iterations: int = 1,
 ) -> tuple[np.ndarray, np.ndarray]:
-    """ZoomOut iterated on vertex samples, with one full-resolution conversion at the end.
+    """ZoomOut iterated on vertex samples, then a few full-resolution iterations at the final size.
 
     Each iteration matches only the sampled vertices of shape 2 against the sampled vertices of
     shape 1, and fits the next map by least squares on the samples weighted by their lumped mass
@@ -301,6 +302,9 @@ def fast_zoomout(
         See :func:`zoomout`.
     progress, cancel
         See :mod:`core.progress`.
+    full_iterations : int
+        Full-resolution ZoomOut iterations at ``k_final`` after the sampled ones (each one
+        point-map conversion and one projection); 0 keeps only the final conversion.
 
     Returns
     -------
@@ -326,6 +330,11 @@ def fast_zoomout(
         report(i / len(sizes), f"fast ZoomOut {C.shape[1]} -> {k}")
         p2p = nearest_neighbors(sub2[:, : C.shape[0]], sub1[:, : C.shape[1]] @ C.T, report=report)
         C = np.linalg.lstsq(weights * sub2[:, :k], weights * sub1[p2p, :k], rcond=None)[0]
+    phi1, phi2 = basis1.functions[:, :k_final], basis2.functions[:, :k_final]
+    for _ in range(full_iterations):
+        report(0.9, "fast ZoomOut: full-resolution iteration")
+        p2p = fmap_to_pointmap(C, phi1, phi2, report)
+        C = pointmap_to_fmap(p2p, phi1, phi2, basis2.mass)
     s1 = np.arange(basis1.n_vertices) if search1 is None else np.asarray(search1)
     s2 = np.arange(basis2.n_vertices) if search2 is None else np.asarray(search2)
     p2p = fmap_to_pointmap(C, basis1.functions[s1, :k_final], basis2.functions[s2, :k_final], report)

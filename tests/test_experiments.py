@@ -1,0 +1,88 @@
+"""The experiments command and the sanity checks issue 5 asks to hold."""
+
+import json
+import math
+
+import numpy as np
+import pytest
+from conftest import DATA, data_file
+
+from core import TetMesh, read_mesh
+from core import experiments as E
+from core.shapes import twisted_bar
+
+
+def _orthogonality_in_transported_inner_product(a: TetMesh, b: TetMesh) -> float:
+    """Full bases: C = Phi_B^+ Phi_A is orthogonal in the inner product Phi_B^T A_A Phi_B."""
+    import scipy.linalg as la
+
+    from core import laplacian
+
+    def full(mesh):
+        S, M = laplacian(mesh)
+        _, V = la.eigh(S.toarray(), M.toarray())
+        return V, M
+
+    Va, Ma = full(a)
+    Vb, Mb = full(b)
+    C = Vb.T @ (Mb @ Va)  # ground truth (identity correspondence) in the B-mass projection
+    G = Vb.T @ (Ma @ Vb)  # the source's inner product expressed in B's basis
+    return float(np.abs(C.T @ G @ C - np.eye(a.n_vertices)).max())
+
+
+def test_ground_truth_map_is_orthogonal_to_machine_precision_generated():
+    rest, bent = twisted_bar((6, 2, 2), twist=0.8, bend=0.5)
+    assert _orthogonality_in_transported_inner_product(rest, bent) < 1e-10
+
+
+def test_ground_truth_map_is_orthogonal_to_machine_precision_prism_ball():
+    a = read_mesh(data_file("volumetric/expansion_cones/prism_ball.domain.mesh"))
+    b = read_mesh(data_file("volumetric/expansion_cones/prism_ball.codomain.mesh"))
+    assert _orthogonality_in_transported_inner_product(a, b) < 1e-9
+
+
+@pytest.mark.slow
+def test_flips_decrease_as_the_basis_grows_on_cactus():
+    data_file("volumetric/cactus/cactusA.mesh")
+    rows = E.fig13(DATA / "volumetric" / "cactus", quick=False)["rows"]
+    for basis in ("LBO", "CMH"):
+        sel = {r["k"]: r for r in rows if r["basis"] == basis}
+        for key in ("transfer_flips_%", "extrapolation_flips_%"):
+            assert sel[250][key] < sel[25][key] < sel[10][key]
+            assert sel[250][key] < 0.1
+        errors = [sel[k]["transfer_mean_error"] for k in sorted(sel)]
+        assert all(x > y for x, y in zip(errors, errors[1:]))
+
+
+def test_trace_reconstruction_errors_lie_in_unit_interval():
+    data_file("volumetric/cactus/cactusA.mesh")
+    rows = E.fig12(DATA / "volumetric" / "cactus", quick=True)["rows"]
+    for r in rows:
+        e = np.array(r["errors"])
+        assert e.min() >= -1e-12 and e.max() <= 1 + 1e-12
+
+
+def test_quick_report_regenerates_with_finite_numbers(tmp_path):
+    if not (DATA / "volumetric").is_dir() or not (DATA / "surface" / "faust").is_dir():
+        pytest.skip(f"shared data not found at {DATA}")
+    pytest.importorskip("matplotlib")
+    assert E.main(["all", "--quick", "--data", str(DATA), "--out", str(tmp_path)]) == 0
+    report = (tmp_path / "REPORT.md").read_text()
+    for name in E.EXPERIMENTS:
+        assert (tmp_path / f"{name}.png").stat().st_size > 1000, name
+        result = json.loads((tmp_path / f"{name}.json").read_text())
+        assert result["rows"], name
+        for row in result["rows"]:
+            for v in row.values():
+                if isinstance(v, float):
+                    assert math.isfinite(v), (name, row)
+        assert f"({name}.png)" in report
+
+
+@pytest.mark.xfail(strict=True, reason="open: the volumetric pipeline loses to the surface one on FAUST "
+                                       "(docs/matching.md); this test flips when it is fixed")
+def test_volumetric_pipeline_beats_surface_in_auc_on_faust():
+    data_file("surface/faust/tr_reg_089.off")
+    rows = E.fig15(DATA, quick=True)["rows"]
+    auc = {r["space"]: r["auc"] for r in rows}
+    assert auc["volume"] > auc["surface"]
