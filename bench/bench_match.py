@@ -68,7 +68,7 @@ def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__)
     parser.add_argument("--skip-faust", action="store_true")
     parser.add_argument("--bar", type=int, nargs=3, default=[80, 25, 25])
-    parser.add_argument("--samples", type=int, default=2000)
+    parser.add_argument("--samples", type=int, default=5000)
     parser.add_argument("--timeout", type=float, default=3600)
     args = parser.parse_args()
     rows = []

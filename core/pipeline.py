@@ -93,7 +93,7 @@ class MatchOptions:
     k_final: int = 120
     zoomout_step: int = 5
     zoomout: str = "full"
-    fast_samples: int = 2000
+    fast_samples: int = 5000
     n_descriptors: int = 100
     descriptor_subsample: int = 10
     weights: FmapEnergyWeights = field(default_factory=FmapEnergyWeights)
