@@ -11,34 +11,16 @@ Run with a Python that has the bpy wheel: ``python tools/demo_blender.py [--out 
 from __future__ import annotations
 
 import argparse
-import importlib.util
 import json
-import os
 import sys
-import tempfile
 import time
-import types
 from pathlib import Path
 
 import numpy as np
+from extension_loader import ROOT, load_extension  # sets BLENDER_USER_RESOURCES before bpy loads
 
-ROOT = Path(__file__).resolve().parents[1]
-os.environ.setdefault("BLENDER_USER_RESOURCES", tempfile.mkdtemp(prefix="volfmaps_demo_"))
-import bpy  # noqa: E402
-
-
-def load_extension():
-    """Load the repository as the extension package, the way Blender does, and register it."""
-    parent = types.ModuleType("bl_ext_demo")
-    parent.__path__ = []
-    sys.modules.setdefault("bl_ext_demo", parent)
-    spec = importlib.util.spec_from_file_location("bl_ext_demo.volfmaps", ROOT / "__init__.py",
-                                                  submodule_search_locations=[str(ROOT)])
-    module = importlib.util.module_from_spec(spec)
-    sys.modules["bl_ext_demo.volfmaps"] = module
-    spec.loader.exec_module(module)
-    module.register()
-    return module
+# isort: split
+import bpy
 
 
 def apply_all_modifiers(obj) -> None:
@@ -138,7 +120,7 @@ def main() -> None:
     out = Path(args.out)
     out.mkdir(parents=True, exist_ok=True)
     start = time.perf_counter()
-    ext = load_extension()
+    ext = load_extension("bl_ext_demo", register=True)
     bpy.ops.wm.read_homefile(use_empty=True)
     source, target = build_shapes()
     add_landmarks(source, target, ext)

@@ -7,33 +7,16 @@ calls its command.
 
 from __future__ import annotations
 
-import importlib.util
-import os
 import sys
-import tempfile
-import types
-from pathlib import Path
+from importlib import import_module
 
-ROOT = Path(__file__).resolve().parents[1]
+from extension_loader import load_extension
 
 
 def main() -> int:
-    os.environ.setdefault("BLENDER_USER_RESOURCES", tempfile.mkdtemp(prefix="volfmaps_cli_"))
-    import bpy  # noqa: F401  (the wheel must be importable)
-
-    parent = types.ModuleType("bl_ext_cli")
-    parent.__path__ = []
-    sys.modules.setdefault("bl_ext_cli", parent)
-    spec = importlib.util.spec_from_file_location("bl_ext_cli.volfmaps", ROOT / "__init__.py",
-                                                  submodule_search_locations=[str(ROOT)])
-    ext = importlib.util.module_from_spec(spec)
-    sys.modules["bl_ext_cli.volfmaps"] = ext
-    spec.loader.exec_module(ext)
-    ext.register()
+    ext = load_extension("bl_ext_cli", register=True)
     try:
-        from importlib import import_module
-
-        return import_module("bl_ext_cli.volfmaps.volfmaps_addon.cli").main(sys.argv[1:])
+        return import_module(f"{ext.__name__}.volfmaps_addon.cli").main(sys.argv[1:])
     finally:
         ext.unregister()
 

@@ -177,6 +177,11 @@ class _PairOperator(AsyncOperatorMixin):
                        cache=state.CORE_CACHE)
         return result, False
 
+    def finish(self, context, payload, result):
+        result, reused = result
+        self.remember(context, payload, result, reused)
+        return self.apply(context, payload, result, reused)
+
     def remember(self, context, payload, result, reused: bool) -> None:
         state.MATCHES[(payload["source"], payload["target"])] = state.StoredMatch(payload["key"], result)
         d = result.diagnostics
@@ -196,9 +201,7 @@ class VOLFMAPS_OT_match(_PairOperator, bpy.types.Operator):
     bl_label = "Match"
     bl_options = {"REGISTER", "UNDO"}
 
-    def finish(self, context, payload, result):
-        result, reused = result
-        self.remember(context, payload, result, reused)
+    def apply(self, context, payload, result, reused):
         d = result.diagnostics
         self.report({"INFO"}, f"matched {payload['source']} -> {payload['target']} in "
                               f"{0.0 if reused else d['total_seconds']:.1f} s"
@@ -213,9 +216,7 @@ class VOLFMAPS_OT_transfer_volume(_PairOperator, bpy.types.Operator):
     bl_label = "Transfer Volume"
     bl_options = {"REGISTER", "UNDO"}
 
-    def finish(self, context, payload, result):
-        result, reused = result
-        self.remember(context, payload, result, reused)
+    def apply(self, context, payload, result, reused):
         settings = context.scene.volfmaps
         base = f"{payload['source']}_in_{payload['target']}"
         for label, vol in (("", result.transferred_volume), ("_extrapolated", result.extrapolated_volume)):
@@ -274,9 +275,7 @@ class VOLFMAPS_OT_transfer_attributes(_PairOperator, bpy.types.Operator):
     names: StringProperty(name="Only", default="",
                           description="Comma-separated attribute names to transfer (empty: all)")
 
-    def finish(self, context, payload, result):
-        result, reused = result
-        self.remember(context, payload, result, reused)
+    def apply(self, context, payload, result, reused):
         source = bpy.data.objects[payload["source"]]
         target = bpy.data.objects[payload["target"]]
         wanted = {n.strip() for n in self.names.split(",") if n.strip()}
@@ -368,9 +367,7 @@ class VOLFMAPS_OT_show_correspondence(_PairOperator, bpy.types.Operator):
 
     writes_target = True
 
-    def finish(self, context, payload, result):
-        result, reused = result
-        self.remember(context, payload, result, reused)
+    def apply(self, context, payload, result, reused):
         source = bpy.data.objects[payload["source"]]
         target = bpy.data.objects[payload["target"]]
         check_mesh_object(source, "source", writable=True)
@@ -410,9 +407,7 @@ class VOLFMAPS_OT_retopologize(_PairOperator, bpy.types.Operator):
     bl_label = "Retopologize"
     bl_options = {"REGISTER", "UNDO"}
 
-    def finish(self, context, payload, result):
-        result, reused = result
-        self.remember(context, payload, result, reused)
+    def apply(self, context, payload, result, reused):
         source = bpy.data.objects[payload["source"]]
         positions = payload["tgt"].vertices[result.source_surface_map]
         me = source.data.copy()  # keeps UVs, groups and materials of the source topology
@@ -435,13 +430,4 @@ CLASSES = (
 )
 
 
-def register() -> None:
-    """Register the operator classes."""
-    for cls in CLASSES:
-        bpy.utils.register_class(cls)
-
-
-def unregister() -> None:
-    """Unregister the operator classes."""
-    for cls in reversed(CLASSES):
-        bpy.utils.unregister_class(cls)
+register, unregister = bpy.utils.register_classes_factory(CLASSES)

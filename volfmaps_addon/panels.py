@@ -74,13 +74,4 @@ class VIEW3D_PT_volfmaps(bpy.types.Panel):
 CLASSES = (VIEW3D_PT_volfmaps,)
 
 
-def register() -> None:
-    """Register the panel."""
-    for cls in CLASSES:
-        bpy.utils.register_class(cls)
-
-
-def unregister() -> None:
-    """Unregister the panel."""
-    for cls in reversed(CLASSES):
-        bpy.utils.unregister_class(cls)
+register, unregister = bpy.utils.register_classes_factory(CLASSES)

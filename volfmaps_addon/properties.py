@@ -101,15 +101,16 @@ class VolFMapsSettings(bpy.types.PropertyGroup):
 CLASSES = (VolFMapsSettings,)
 
 
+_register_classes, _unregister_classes = bpy.utils.register_classes_factory(CLASSES)
+
+
 def register() -> None:
     """Register the property group and attach it to every scene."""
-    for cls in CLASSES:
-        bpy.utils.register_class(cls)
+    _register_classes()
     bpy.types.Scene.volfmaps = PointerProperty(type=VolFMapsSettings)
 
 
 def unregister() -> None:
     """Remove what :func:`register` added."""
     del bpy.types.Scene.volfmaps
-    for cls in reversed(CLASSES):
-        bpy.utils.unregister_class(cls)
+    _unregister_classes()
