@@ -77,6 +77,16 @@ def test_tetrahedralize_writes_a_tet_object_and_points_and_keeps_the_input(scene
     assert (tets.signed_volumes > 0).all() and tets.volume == pytest.approx(4 / 3 * np.pi, rel=0.05)
     assert len(tets_obj.data.polygons) == 4 * tets.n_tets
     assert tets_obj.data.attributes["volfmaps_tet"].domain == "FACE"
+    # the view modifier shows the boundary; the cut-away shows the tets on one side of a plane
+    def shown_faces():
+        bpy.context.view_layer.update()
+        ev = tets_obj.evaluated_get(bpy.context.evaluated_depsgraph_get())
+        return len(ev.data.polygons)
+
+    assert shown_faces() == len(tets.boundary.faces)
+    bridge.set_tet_view(tets_obj, cut_away=True, cut_x=0.0)
+    cut = shown_faces()
+    assert 0.3 * len(tets_obj.data.polygons) < cut < 0.7 * len(tets_obj.data.polygons)
     points = bpy.data.objects["Ball_interior"]
     assert points.type == "POINTCLOUD" and len(points.data.points) == tets.n_vertices - len(
         tets.boundary.vertex_ids)

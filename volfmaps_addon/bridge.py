@@ -183,8 +183,84 @@ def tetmesh_to_object(name: str, tets: TetMesh, collection=None):
     _, _, inverse, counts = tets._face_data
     set_attribute(obj.data, PREFIX + "boundary", counts[inverse] == 1, "FACE")
     obj[PREFIX + "tet_mesh"] = True
-    obj.display_type = "WIRE"
+    add_tet_view_modifier(obj, cut_x=float(np.median(tets.vertices[:, 0])))
     return obj
+
+
+def tet_view_node_group():
+    """Geometry Nodes group showing a tet-mesh object as its boundary, or cut away at a plane x = c."""
+    name = "VolFMaps tet view"
+    group = bpy.data.node_groups.get(name)
+    if group is not None:
+        return group
+    group = bpy.data.node_groups.new(name, "GeometryNodeTree")
+    iface = group.interface
+    iface.new_socket("Geometry", in_out="INPUT", socket_type="NodeSocketGeometry")
+    cut = iface.new_socket("Cut Away", in_out="INPUT", socket_type="NodeSocketBool")
+    cut.description = "Show every tet face on one side of the plane instead of the boundary"
+    plane = iface.new_socket("Cut X", in_out="INPUT", socket_type="NodeSocketFloat")
+    plane.description = "World x of the cutting plane"
+    iface.new_socket("Geometry", in_out="OUTPUT", socket_type="NodeSocketGeometry")
+    nodes, links = group.nodes, group.links
+    gin, gout = nodes.new("NodeGroupInput"), nodes.new("NodeGroupOutput")
+    boundary = nodes.new("GeometryNodeInputNamedAttribute")
+    boundary.data_type = "BOOLEAN"
+    boundary.inputs["Name"].default_value = PREFIX + "boundary"
+    interior = nodes.new("FunctionNodeBooleanMath")
+    interior.operation = "NOT"
+    links.new(boundary.outputs["Attribute"], interior.inputs[0])
+    xyz = nodes.new("ShaderNodeSeparateXYZ")
+    links.new(nodes.new("GeometryNodeInputPosition").outputs["Position"], xyz.inputs["Vector"])
+    beyond = nodes.new("FunctionNodeCompare")
+    beyond.data_type, beyond.operation = "FLOAT", "GREATER_THAN"
+    links.new(xyz.outputs["X"], beyond.inputs[0])
+    links.new(gin.outputs["Cut X"], beyond.inputs[1])
+    switch = nodes.new("GeometryNodeSwitch")
+    switch.input_type = "BOOLEAN"
+    links.new(gin.outputs["Cut Away"], switch.inputs[0])
+    links.new(interior.outputs[0], switch.inputs[1])
+    links.new(beyond.outputs[0], switch.inputs[2])
+    delete = nodes.new("GeometryNodeDeleteGeometry")
+    delete.domain = "FACE"
+    links.new(gin.outputs["Geometry"], delete.inputs["Geometry"])
+    links.new(switch.outputs[0], delete.inputs["Selection"])
+    links.new(delete.outputs["Geometry"], gout.inputs["Geometry"])
+    return group
+
+
+def _set_modifier_input(mod, identifier: str, value) -> None:
+    """Set a Geometry Nodes modifier input (Blender 5.x ``properties.inputs``, 4.x ID properties)."""
+    props = getattr(mod, "properties", None)
+    if props is not None and hasattr(props, "inputs"):
+        getattr(props.inputs, identifier).value = value
+    else:
+        mod[identifier] = value
+
+
+def add_tet_view_modifier(obj, cut_x: float = 0.0):
+    """Add the boundary / cut-away view (a Geometry Nodes modifier; the mesh data stays whole)."""
+    group = tet_view_node_group()
+    mod = obj.modifiers.new("VolFMaps view", "NODES")
+    mod.node_group = group
+    for item in group.interface.items_tree:
+        if getattr(item, "in_out", None) == "INPUT" and item.name == "Cut X":
+            _set_modifier_input(mod, item.identifier, cut_x)
+    return mod
+
+
+def set_tet_view(obj, cut_away: bool, cut_x: float | None = None) -> None:
+    """Switch a tet-mesh object's view between its boundary and a cut-away."""
+    mod = obj.modifiers.get("VolFMaps view")
+    if mod is None:
+        raise BlenderInputError(f"'{obj.name}' has no VolFMaps view modifier")
+    for item in mod.node_group.interface.items_tree:
+        if getattr(item, "in_out", None) != "INPUT":
+            continue
+        if item.name == "Cut Away":
+            _set_modifier_input(mod, item.identifier, bool(cut_away))
+        elif item.name == "Cut X" and cut_x is not None:
+            _set_modifier_input(mod, item.identifier, float(cut_x))
+    obj.update_tag()
 
 
 def object_to_tetmesh(obj) -> TetMesh:
