@@ -25,7 +25,6 @@ __all__ = ["read_mesh", "write_mesh", "read_surface", "read_volume"]
 
 Mesh = TriMesh | TetMesh
 
-_NATIVE_READ = {".mesh", ".off", ".obj", ".ply", ".stl"}
 _NATIVE_WRITE = {".mesh", ".off", ".obj", ".ply"}
 
 

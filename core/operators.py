@@ -18,7 +18,7 @@ import numpy as np
 import scipy.sparse as sp
 
 from .errors import MeshError
-from .mesh import TET_FACES, TetMesh, TriMesh
+from .mesh import TET_FACES, TetMesh, TriMesh, tet_signed_volumes
 
 __all__ = [
     "laplacian",
@@ -201,9 +201,9 @@ def tet_mass(vertices: np.ndarray, tets: np.ndarray, kind: MassKind = "lumped") 
         Symmetric positive definite (on meshes without unreferenced vertices).
     """
     vertices = np.asarray(vertices, dtype=np.float64)
-    tets, vol = _oriented_tets(vertices, np.asarray(tets, dtype=np.int64))
-    n = len(vertices)
-    return _mass(n, tets, vol, kind, 4)
+    tets = np.asarray(tets, dtype=np.int64)
+    vol = np.abs(tet_signed_volumes(vertices, tets))  # the mass needs no orientation
+    return _mass(len(vertices), tets, vol, kind, 4)
 
 
 def _mass(n: int, cells: np.ndarray, measure: np.ndarray, kind: str, w: int) -> sp.csr_matrix:
