@@ -274,37 +274,44 @@ def fast_zoomout(
     basis1: Basis,
     basis2: Basis,
     k_final: int,
-    samples1: np.ndarray,
+    samples1: np.ndarray | None,
     samples2: np.ndarray,
     step: int = 5,
     search1: np.ndarray | None = None,
     search2: np.ndarray | None = None,
     progress: ProgressCallback | None = None,
     cancel: CancelFlag = None,
-    full_iterations: int = 1,
+    full_iterations: int = 0,
+    sample_weights2: np.ndarray | None = None,
 ) -> tuple[np.ndarray, np.ndarray]:
-    """ZoomOut iterated on vertex samples, then a few full-resolution iterations at the final size.
+    """ZoomOut iterated on vertex samples of the target, one full-resolution conversion at the end.
 
-    Each iteration matches only the sampled vertices of shape 2 against the sampled vertices of
-    shape 1, and fits the next map by least squares on the samples weighted by their lumped mass
-    (the mass-aware projection restricted to the samples). Farthest-point samples
-    (:func:`core.pointmap.farthest_point_sampling`) are the usual choice.
+    Each iteration matches only the sampled vertices of shape 2, and fits the next map by least
+    squares on those samples weighted by ``sample_weights2`` (a quadrature of the mass-aware
+    projection). Shape 1 is searched at full resolution unless ``samples1`` restricts it: matching
+    samples to samples quantises every image to the sample spacing, which biases the fitted map
+    (on a 55k-vertex bar, 1.6x the full ZoomOut error instead of 1.0x; ``docs/matching.md``).
 
     Parameters
     ----------
     C_12 : (k, k) float ndarray
     basis1, basis2 : Basis
     k_final : int
-    samples1, samples2 : int ndarrays
-        Vertex samples of each shape.
+    samples1 : int ndarray or None
+        Vertices of shape 1 the sampled iterations may match to; None (recommended): all.
+    samples2 : int ndarray
+        Vertex samples of shape 2, e.g. :func:`core.pointmap.farthest_point_sampling`.
     step : int
     search1, search2 : int ndarrays, optional
         See :func:`zoomout`.
     progress, cancel
         See :mod:`core.progress`.
     full_iterations : int
-        Full-resolution ZoomOut iterations at ``k_final`` after the sampled ones (each one
-        point-map conversion and one projection); 0 keeps only the final conversion.
+        Extra full-resolution ZoomOut iterations at ``k_final`` before the final conversion (each
+        one point-map conversion and one projection).
+    sample_weights2 : (len(samples2),) float ndarray, optional
+        Quadrature weights of the samples: their Voronoi-cell masses
+        (:func:`core.pointmap.sample_cell_masses`). Default: each sample's own lumped mass.
 
     Returns
     -------
@@ -317,11 +324,16 @@ def fast_zoomout(
         raise VolFMapsError(
             f"ZoomOut to {k_final} needs bases of at least that size (have {basis1.size}, {basis2.size})"
         )
-    samples1 = np.asarray(samples1, dtype=np.int64)
     samples2 = np.asarray(samples2, dtype=np.int64)
-    sub1 = basis1.functions[samples1]
+    if sample_weights2 is None:
+        sample_weights2 = np.asarray(basis2.mass.diagonal())[samples2]
+    sample_weights2 = np.asarray(sample_weights2, dtype=np.float64)
+    if sample_weights2.shape != samples2.shape or (sample_weights2 < 0).any():
+        raise VolFMapsError("sample_weights2 must be one non-negative weight per sample of shape 2")
+    candidates = np.arange(basis1.n_vertices) if samples1 is None else np.asarray(samples1, dtype=np.int64)
+    sub1 = basis1.functions[candidates]
     sub2 = basis2.functions[samples2]
-    weights = np.sqrt(np.asarray(basis2.mass.diagonal())[samples2])[:, None]
+    weights = np.sqrt(sample_weights2)[:, None]
     C = np.array(C_12)
     sizes = list(range(C.shape[1] + step, k_final + 1, step))
     if not sizes or sizes[-1] != k_final:
@@ -337,6 +349,7 @@ def fast_zoomout(
         C = pointmap_to_fmap(p2p, phi1, phi2, basis2.mass)
     s1 = np.arange(basis1.n_vertices) if search1 is None else np.asarray(search1)
     s2 = np.arange(basis2.n_vertices) if search2 is None else np.asarray(search2)
+    report(0.95, "fast ZoomOut: full-resolution point map")
     p2p = fmap_to_pointmap(C, basis1.functions[s1, :k_final], basis2.functions[s2, :k_final], report)
     report(1.0, "fast ZoomOut done")
     return C, p2p

@@ -30,7 +30,7 @@ from .fmap import (
 from .gradients import gradient_operator, orientation_operator
 from .mesh import TetMesh, TriMesh
 from .operators import laplacian
-from .pointmap import farthest_point_sampling, fmap_to_pointmap, pointmap_to_fmap
+from .pointmap import farthest_point_sampling, fmap_to_pointmap, pointmap_to_fmap, sample_cell_masses
 from .progress import CancelFlag, ProgressCallback, Reporter
 from .spectral_metrics import fmap_laplacian_commutativity, fmap_orthogonality
 from .tetrahedralize import PRESETS, SurfaceEmbedding, embed_surface, tetrahedralize
@@ -65,7 +65,8 @@ class MatchOptions:
         5.
     zoomout : {"full", "fast", "none"}
     fast_samples : int
-        Farthest-point samples per shape for fast ZoomOut.
+        Farthest-point samples of the target for fast ZoomOut (5000), weighted by their
+        Voronoi-cell masses; the source is searched at full resolution.
     n_descriptors : int
         WKS energies (100); every ``descriptor_subsample``-th (10) enters the energy.
     descriptor_subsample : int
@@ -370,9 +371,10 @@ def match(
         C, full_map = zoomout(C0, bases[0], bases[1], k_final, options.zoomout_step,
                               progress=report.sub(0.75, 0.9))
     else:
-        samples = [farthest_point_sampling(d.vertices, options.fast_samples) for d in domains]
-        C, full_map = fast_zoomout(C0, bases[0], bases[1], k_final, samples[0], samples[1],
-                                   options.zoomout_step, progress=report.sub(0.75, 0.9))
+        samples = farthest_point_sampling(domains[1].vertices, options.fast_samples)
+        cells = sample_cell_masses(domains[1].vertices, samples, bases[1].mass)
+        C, full_map = fast_zoomout(C0, bases[0], bases[1], k_final, None, samples, options.zoomout_step,
+                                   progress=report.sub(0.75, 0.9), sample_weights2=cells)
     lap("zoomout")
 
     # 5. point maps (Alg. 3: the surface map searches only the surfaces' values)

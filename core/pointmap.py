@@ -20,6 +20,7 @@ __all__ = [
     "fmap_to_pointmap",
     "pullback_matrix",
     "farthest_point_sampling",
+    "sample_cell_masses",
 ]
 
 #: Up to this dimension a kd-tree is used; above it exact brute force by BLAS in chunks
@@ -136,12 +137,43 @@ def farthest_point_sampling(
     -------
     (min(n_samples, n),) int ndarray
     """
+    points = np.asarray(points, dtype=np.float64)
+    points = points - points.mean(axis=0)  # centred: the expanded squared distances keep their digits
     n = len(points)
     n_samples = int(min(n_samples, n))
     chosen = np.empty(n_samples, dtype=np.int64)
     chosen[0] = first
-    dist = np.linalg.norm(points - points[first], axis=1)
-    for i in range(1, n_samples):  # one vectorised distance update per sample
+    sq = np.einsum("ij,ij->i", points, points)
+    dist = sq - 2.0 * (points @ points[first]) + sq[first]
+    step = np.empty(n)
+    for i in range(1, n_samples):  # one matrix-vector product per sample
         chosen[i] = int(np.argmax(dist))
-        np.minimum(dist, np.linalg.norm(points - points[chosen[i]], axis=1), out=dist)
+        np.multiply(points @ points[chosen[i]], -2.0, out=step)
+        step += sq
+        step += sq[chosen[i]]
+        np.minimum(dist, step, out=dist)
     return chosen
+
+
+def sample_cell_masses(points: np.ndarray, samples: np.ndarray, mass: sp.spmatrix | np.ndarray) -> np.ndarray:
+    """Mass of each sample's Voronoi cell: the lumped mass of the vertices nearest to it.
+
+    These are the quadrature weights that turn a sum over samples into an integral over the shape
+    (:func:`core.fmap.fast_zoomout`); a sample's own vertex mass would under-weight sparse regions.
+
+    Parameters
+    ----------
+    points : (n, 3) float ndarray
+        Vertex positions.
+    samples : (s,) int ndarray
+    mass : (n, n) sparse matrix or (n,) float ndarray
+        Lumped mass (the diagonal is used).
+
+    Returns
+    -------
+    (s,) float ndarray
+        Sums to the total mass.
+    """
+    m = np.asarray(mass.diagonal() if sp.issparse(mass) else mass, dtype=np.float64)
+    owner = cKDTree(points[samples]).query(points)[1]
+    return np.bincount(owner, weights=m, minlength=len(samples))

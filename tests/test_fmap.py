@@ -9,11 +9,13 @@ from core import MatchOptions, TetMesh, VolFMapsError, cmh_basis, eigen_basis, m
 from core.descriptors import hks, wkm, wks
 from core.fmap import FmapEnergyWeights, _energy_and_grad, fmap_energy_terms
 from core.gradients import gradient_operator, orientation_operator
+from core.operators import laplacian
 from core.pointmap import (
     farthest_point_sampling,
     fmap_to_pointmap,
     nearest_neighbors,
     pointmap_to_fmap,
+    sample_cell_masses,
 )
 from core.shapes import ball_tet_mesh, icosphere, twisted_bar
 from core.transfer import (
@@ -252,3 +254,30 @@ def test_cache_reuses_bases_and_gives_the_same_result(bar_pair):
     assert second.diagnostics["timings"]["eigenbasis"] < first.diagnostics["timings"]["eigenbasis"]
     assert first.extrapolated_volume.n_tets == rest.n_tets
     assert first.source_surface_map.shape == (rest.boundary.surface.n_vertices,)
+
+
+def test_farthest_point_samples_cover_and_cell_masses_sum_to_the_total(bar_pair):
+    rest, _ = bar_pair
+    samples = farthest_point_sampling(rest.vertices, 200)
+    assert len(np.unique(samples)) == 200
+    # every vertex lies within the covering radius of the sample set, which halves from 50 to 200
+    from scipy.spatial import cKDTree
+
+    radius = {n: cKDTree(rest.vertices[samples[:n]]).query(rest.vertices)[0].max() for n in (50, 200)}
+    assert radius[200] < 0.65 * radius[50]
+    _, mass = laplacian(rest)
+    cells = sample_cell_masses(rest.vertices, samples, mass)
+    assert cells.sum() == pytest.approx(rest.volume, rel=1e-12)
+    assert cells.min() > 0
+
+
+def test_fast_zoomout_is_as_accurate_as_full_zoomout(bar_pair):
+    """Samples matched against the full source and weighted by cell masses: no quantisation bias."""
+    rest, bent = bar_pair
+    base = dict(correspondence="identity", n_eigen=60, k_final=40, transfer_volume=False)
+    full = match(rest, bent, MatchOptions(**base))
+    fast = match(rest, bent, MatchOptions(**base, zoomout="fast", fast_samples=400))
+    gt = np.arange(bent.n_vertices)
+    err_full = metrics.geodesic_error(full.volume_map, gt, rest).mean()
+    err_fast = metrics.geodesic_error(fast.volume_map, gt, rest).mean()
+    assert err_fast <= 1.10 * err_full, (err_fast, err_full)
