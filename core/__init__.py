@@ -6,13 +6,15 @@ Public API (stable names other tools rely on):
 - tetrahedralisation: :func:`tetrahedralize` -> ``(TetMesh, SurfaceEmbedding)``
 - operators: :func:`laplacian` -> ``(stiffness, mass)``
 - bases: :func:`eigen_basis`, :func:`cmh_basis`, :func:`orthoprods_basis` -> :class:`Basis`
-- matching: :func:`match` with :class:`MatchOptions` -> :class:`MatchResult`
+- matching: :func:`match` with :class:`MatchOptions` -> :class:`MatchResult`; :class:`DiskCache`
+  keeps tet meshes and bases between runs (fTetWild is not deterministic)
 - metrics: :mod:`core.metrics` (geodesic_error, coverage, continuity, dirichlet_energy, flipped_tets)
 - errors: every error meant for the user is a :class:`VolFMapsError`
 """
 
 from . import metrics
 from .basis import Basis, cmh_basis, eigen_basis, lbo_basis, orthoprods_basis
+from .cache import DiskCache
 from .eigen import EigenResult, eigensolve
 from .errors import (
     Cancelled,
@@ -35,6 +37,7 @@ __all__ = [
     "Basis",
     "Boundary",
     "Cancelled",
+    "DiskCache",
     "EigenResult",
     "FmapEnergyWeights",
     "MatchOptions",

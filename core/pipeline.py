@@ -58,7 +58,8 @@ class MatchOptions:
     n_eigen : int
         Eigenpairs computed per shape (descriptors are built on them): 200.
     k_init : int
-        Size of the initial map: 20.
+        Size of the initial map: 20 (the paper). 40 is better on FAUST for both pipelines,
+        and much better for volumes (``docs/matching.md``).
     k_final : int
         Size after ZoomOut: 120.
     zoomout_step : int
@@ -243,10 +244,12 @@ def match(
         Paper defaults when omitted.
     progress, cancel
         See :mod:`core.progress`. Cancelling raises :class:`core.Cancelled`; nothing is returned.
-    cache : dict, optional
+    cache : dict or DiskCache, optional
         A dict the caller keeps between calls: tetrahedralisations and eigenbases are stored in it
         under content hashes of the meshes and the options they depend on, and reused when the
-        same mesh comes again (``diagnostics["cache_hits"]`` lists what was reused).
+        same mesh comes again (``diagnostics["cache_hits"]`` lists what was reused). fTetWild
+        gives a slightly different tet mesh on every run, so a kept cache (``core.DiskCache`` on
+        disk) is what makes results repeatable across processes.
 
     Returns
     -------

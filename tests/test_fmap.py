@@ -281,3 +281,18 @@ def test_fast_zoomout_is_as_accurate_as_full_zoomout(bar_pair):
     err_full = metrics.geodesic_error(full.volume_map, gt, rest).mean()
     err_fast = metrics.geodesic_error(fast.volume_map, gt, rest).mean()
     assert err_fast <= 1.10 * err_full, (err_fast, err_full)
+
+
+def test_disk_cache_makes_surface_matches_repeatable(tmp_path):
+    """fTetWild varies run to run; a kept tetrahedralisation makes match() repeatable."""
+    from core import DiskCache
+
+    src = icosphere(2)
+    tgt = type(src)(src.vertices * [1.2, 1.0, 0.9], src.faces)
+    opts = MatchOptions(correspondence="identity", n_eigen=20, k_init=10, k_final=15, preset="draft")
+    first = match(src, tgt, opts, cache=DiskCache(tmp_path / "cache"))
+    again = match(src, tgt, opts, cache=DiskCache(tmp_path / "cache"))  # a new object: read from disk
+    assert set(again.diagnostics["cache_hits"]) == {"tetrahedralize", "eigenbasis"}
+    assert np.array_equal(first.surface_map, again.surface_map)
+    assert np.array_equal(first.source_tets.tets, again.source_tets.tets)
+    assert len(DiskCache(tmp_path / "cache")) == 4
