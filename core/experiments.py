@@ -3,9 +3,9 @@
 NAME is one of ``fig9`` (spectra), ``fig10`` (ground-truth map quality), ``fig11`` (geodesic
 distortion), ``fig12`` (boundary-trace reconstruction), ``fig13`` (flips against basis size),
 ``table3`` (automatic matching metrics), ``fig15`` (cumulative error curves, surface against volume),
-or ``all``. Each writes ``OUT/NAME.json`` and ``OUT/NAME.png``; ``all`` also writes ``OUT/REPORT.md``
-with the tables, plots, options, versions and wall times. ``--quick`` runs every experiment on the
-smallest pair with small sizes (for CI).
+or ``all``. Each writes ``OUT/NAME.json`` and ``OUT/NAME.png``, then ``OUT/REPORT.md`` is rebuilt from
+every JSON in OUT: the tables, plots, the comparison with the paper, versions and wall times.
+``--quick`` runs every experiment on the smallest pair with small sizes (for CI).
 
 Pairs come from the shared data layout (``volumetric/cactus``, ``volumetric/expansion_cones``,
 ``volumetric/su2019``, ``surface/faust``, ...). Any folder holding files named ``NAME.domain.mesh``
@@ -194,9 +194,11 @@ def table3(data: Path, quick: bool) -> dict:
     rows = []
     for name, a, b in volume_pairs(data, quick):
         a, b = _unit(a), _unit(b)
+        cache: dict = {}
         for variant, opts in variants.items():
+            print(f"[table3] {name} ({a.n_vertices} vertices) {variant}", flush=True)
             try:
-                r = match(a, b, MatchOptions(**opts))
+                r = match(a, b, MatchOptions(**opts), cache=cache)
             except VolFMapsError as exc:
                 rows.append({"pair": name, "variant": variant, "error": str(exc)})
                 continue
@@ -213,30 +215,98 @@ def table3(data: Path, quick: bool) -> dict:
     return {"rows": rows, "caption": "Table 3: automatic matching on same-connectivity volume pairs"}
 
 
+def surface_pairs(data: Path, quick: bool) -> list[dict]:
+    """Surface pairs with ground truth under ``data/surface``: FAUST, FAUST_r, lion/cat.
+
+    Each entry: ``name``, ``source``, ``target`` (TriMesh), ``gt`` (for each target vertex its true
+    source vertex, -1 where unknown), ``sym`` (the left/right mirrored truth or None) and
+    ``covered`` (target vertices with a known truth). Layouts read: a folder of same-connectivity
+    registrations (``faust``: the first two files, or 090 -> 089 when present); a folder with
+    ``corres/NAME.vts`` (and ``NAME.sym.vts``) template correspondences (``faust_r``); a folder
+    with ``SRC2TGT``-style map files (``lion_cat``: ``lion2cat``).
+    """
+    root = data / "surface"
+    pairs: list[dict] = []
+    faust = root / "faust"
+    if faust.is_dir():
+        names = ["tr_reg_090.off", "tr_reg_089.off"]
+        if not all((faust / n).is_file() for n in names):
+            names = [p.name for p in sorted(faust.glob("*.off"))[:2]]
+        if len(names) == 2:
+            s, t = read_mesh(faust / names[0]), read_mesh(faust / names[1])
+            if s.n_vertices == t.n_vertices:
+                n = t.n_vertices
+                pairs.append(dict(name=f"FAUST {names[0][-7:-4]}->{names[1][-7:-4]}", source=s, target=t,
+                                  gt=np.arange(n), sym=None, covered=np.arange(n)))
+    faust_r = root / "faust_r"
+    if faust_r.is_dir() and not quick:
+        names = ["tr_reg_080", "tr_reg_084"]
+        if not all((faust_r / "corres" / f"{n}.vts").is_file() for n in names):
+            names = [p.stem for p in sorted((faust_r / "corres").glob("*.vts")) if ".sym" not in p.name][:2]
+        if len(names) == 2:
+            s, t = read_mesh(faust_r / f"{names[0]}.off"), read_mesh(faust_r / f"{names[1]}.off")
+            va = np.loadtxt(faust_r / "corres" / f"{names[0]}.vts", dtype=np.int64) - 1
+            vb = np.loadtxt(faust_r / "corres" / f"{names[1]}.vts", dtype=np.int64) - 1
+            gt = np.full(t.n_vertices, -1)
+            gt[vb] = va
+            sym = None
+            sym_file = faust_r / "corres" / f"{names[0]}.sym.vts"
+            if sym_file.is_file():
+                sym = np.full(t.n_vertices, -1)
+                sym[vb] = np.loadtxt(sym_file, dtype=np.int64) - 1
+            pairs.append(dict(name=f"FAUST_r {names[0][-3:]}->{names[1][-3:]}", source=s, target=t, gt=gt,
+                              sym=sym, covered=np.unique(vb)))
+    lion_cat = root / "lion_cat"
+    if (lion_cat / "lion2cat").is_file() and not quick:
+        cat, lion = read_mesh(lion_cat / "cat-00.off"), read_mesh(lion_cat / "lion-00.off")
+        gt = np.loadtxt(lion_cat / "lion2cat", dtype=np.int64)
+        pairs.append(dict(name="cat->lion", source=cat, target=lion, gt=gt, sym=None,
+                          covered=np.arange(lion.n_vertices)))
+    if not pairs:
+        raise VolFMapsError(f"no surface pairs with ground truth found under {root}")
+    return pairs
+
+
 def fig15(data: Path, quick: bool) -> dict:
-    """Cumulative geodesic-error curves and AUC, surface vs volume pipeline, LBO / CMH / Orthoprods."""
+    """Cumulative geodesic-error curves and AUC, surface vs volume pipeline, LBO / CMH / Orthoprods.
+
+    Every surface pair with ground truth; LBO automatic and with 5 landmarks (farthest points of the
+    target and their true images), CMH and Orthoprods with the landmarks. Tet meshes and bases
+    are computed once per shape and shared by all variants.
+    """
     from .pipeline import MatchOptions, match
     from .pointmap import farthest_point_sampling
 
-    faust = data / "surface" / "faust"
-    if not (faust / "tr_reg_089.off").is_file():
-        raise VolFMapsError(f"fig15 needs {faust}/tr_reg_089.off and tr_reg_090.off")
-    src, tgt = read_mesh(faust / "tr_reg_090.off"), read_mesh(faust / "tr_reg_089.off")
-    lm = farthest_point_sampling(tgt.vertices, 5)
-    bases = ("lbo",) if quick else ("lbo", "cmh", "orthoprods")
-    extra = dict(n_eigen=60, k_final=40, preset="draft") if quick else {}
+    variants = [("lbo", False), ("lbo", True), ("cmh", True), ("orthoprods", True)]
+    extra: dict = {}
+    if quick:
+        variants, extra = [("lbo", True)], dict(n_eigen=60, k_final=40, preset="draft")
     rows = []
-    sample = np.arange(0, tgt.n_vertices, 7)
-    for basis in bases:
-        for space in ("surface", "volume"):
-            r = match(src, tgt, MatchOptions(space=space, basis=basis, correspondence="landmarks",
-                                             landmarks=np.column_stack([lm, lm]), **extra))
-            err = metrics.geodesic_error(r.surface_map, np.arange(tgt.n_vertices), src, sample=sample)
-            t, f = metrics.cumulative_error_curve(err)
-            rows.append({"pair": "FAUST 090->089", "basis": basis, "space": space,
-                         "mean_geodesic_error": float(err.mean()), "auc": metrics.auc(err),
-                         "curve_t": t.tolist(), "curve_f": f.tolist()})
-    return {"rows": rows, "caption": "Fig. 15: cumulative geodesic error (5 landmarks), surface vs volume"}
+    for pair in surface_pairs(data, quick):
+        cache: dict = {}
+        src, tgt, gt, covered = pair["source"], pair["target"], pair["gt"], pair["covered"]
+        lm_t = covered[farthest_point_sampling(tgt.vertices[covered], 5)]
+        sample = covered[:: max(1, len(covered) // 1500)]
+        for basis, use_lm in variants:
+            for space in ("surface", "volume"):
+                opts = dict(space=space, basis=basis, transfer_volume=False, **extra)
+                if use_lm:
+                    opts.update(correspondence="landmarks", landmarks=np.column_stack([gt[lm_t], lm_t]))
+                print(f"[fig15] {pair['name']} {space} {basis} {'5 landmarks' if use_lm else 'automatic'}",
+                      flush=True)
+                r = match(src, tgt, MatchOptions(**opts), cache=cache)
+                err = metrics.geodesic_error(r.surface_map[sample], gt[sample], src)
+                t, f = metrics.cumulative_error_curve(err)
+                row = {"pair": pair["name"], "basis": basis, "landmarks": 5 if use_lm else 0, "space": space,
+                       "mean_geodesic_error": float(err.mean()), "auc": metrics.auc(err),
+                       "seconds": r.diagnostics["total_seconds"]}
+                if pair["sym"] is not None:
+                    mirror = float(metrics.geodesic_error(r.surface_map[sample], pair["sym"][sample], src).mean())
+                    row["symmetric_flip"] = bool(mirror < err.mean())
+                row.update(curve_t=t.tolist(), curve_f=f.tolist())
+                rows.append(row)
+    return {"rows": rows,
+            "caption": "Fig. 15: cumulative geodesic error (/ sqrt(area)), surface vs volume pipeline"}
 
 
 # ---------------------------------------------------------------------------------------------
@@ -251,6 +321,9 @@ def plot(name: str, result: dict, path: Path) -> None:
     import matplotlib.pyplot as plt
 
     rows = [r for r in result["rows"] if "error" not in r]
+    if name == "fig15":
+        _plot_fig15(rows, result["caption"], path, plt)
+        return
     fig, ax = plt.subplots(figsize=(7, 4))
     if name == "fig9":
         for r in rows:
@@ -291,14 +364,29 @@ def plot(name: str, result: dict, path: Path) -> None:
         ax.bar(x, [r["flips_%"] for r in rows])
         ax.set_xticks(x, [f"{r['pair']}\n{r['variant']}" for r in rows], fontsize=7)
         ax.set_ylabel("flipped tets (%)")
-    elif name == "fig15":
-        for r in rows:
-            ax.plot(r["curve_t"], r["curve_f"], label=f"{r['space']} {r['basis']} (AUC {r['auc']:.3f})")
-        ax.set_xlabel("geodesic error / sqrt(area)")
-        ax.set_ylabel("fraction of vertices")
     ax.set_title(result["caption"], fontsize=9)
     if ax.get_legend_handles_labels()[0]:
         ax.legend(fontsize=7)
+    fig.tight_layout()
+    fig.savefig(path, dpi=110)
+    plt.close(fig)
+
+
+def _plot_fig15(rows: list[dict], caption: str, path: Path, plt) -> None:
+    pairs = list(dict.fromkeys(r["pair"] for r in rows))
+    fig, axes = plt.subplots(1, len(pairs), figsize=(5 * len(pairs), 4.2), squeeze=False)
+    for ax, pair in zip(axes[0], pairs):
+        for r in (r for r in rows if r["pair"] == pair):
+            style = "-" if r["space"] == "volume" else "--"
+            lm = "5 lm" if r["landmarks"] else "auto"
+            ax.plot(r["curve_t"], r["curve_f"], style,
+                    label=f"{r['space']} {r['basis']} {lm} (AUC {r['auc']:.3f})")
+        ax.set_title(pair, fontsize=9)
+        ax.set_xlabel("geodesic error / sqrt(area)")
+        ax.set_ylabel("fraction of target vertices")
+        ax.set_ylim(0, 1.01)
+        ax.legend(fontsize=6)
+    fig.suptitle(caption + "; dashed: surface, solid: volume", fontsize=9)
     fig.tight_layout()
     fig.savefig(path, dpi=110)
     plt.close(fig)
@@ -321,6 +409,7 @@ def run(name: str, data: Path, out: Path, quick: bool) -> dict:
     print(f"[{name}] running ({'quick' if quick else 'full'})", flush=True)
     result = globals()[name](data, quick)
     result["seconds"] = round(time.perf_counter() - start, 1)
+    result["mode"] = "quick" if quick else "full"
     out.mkdir(parents=True, exist_ok=True)
     (out / f"{name}.json").write_text(json.dumps(result, indent=1))
     try:
@@ -331,21 +420,118 @@ def run(name: str, data: Path, out: Path, quick: bool) -> dict:
     return result
 
 
-def report(results: dict, out: Path, quick: bool) -> Path:
-    """REPORT.md with every table and plot, the versions and the wall times."""
+#: Table 3 of the supplementary (averages over the Su et al. dataset; Dirichlet is a percentage there).
+PAPER_TABLE3 = {
+    "FMaps": {"continuity": 1.32, "coverage_%": 91.48, "dirichlet_%": 3.82, "flips_%": 10.03},
+    "ZoomOut": {"continuity": 1.26, "coverage_%": 92.63, "dirichlet_%": 3.80, "flips_%": 9.72},
+    "ZoomOut Fast": {"continuity": 1.32, "coverage_%": 92.88, "dirichlet_%": 3.79, "flips_%": 10.80},
+    "Orthoprods": {"continuity": 1.29, "coverage_%": 87.78, "dirichlet_%": 3.81, "flips_%": 5.80},
+}
+
+
+def _mean(rows: list[dict], key: str, **where) -> float:
+    vals = [r[key] for r in rows if key in r and all(r.get(k) == v for k, v in where.items())]
+    return float(np.mean(vals)) if vals else float("nan")
+
+
+def discussion(name: str, result: dict) -> list[str]:
+    """What the paper reports for this experiment, what we measured, and why they may differ."""
+    rows = [r for r in result.get("rows", []) if "error" not in r]
+    if not rows:
+        return []
+    if name == "fig9":
+        v, s = _mean(rows, "relative_mean", kind="volume"), _mean(rows, "relative_mean", kind="surface")
+        return [f"Paper: the spectral similarity of the pairs is comparable for volumes and surfaces. "
+                f"Here: mean Weyl-compensated relative difference {v:.3g} (volume) vs {s:.3g} (surface), "
+                f"a ratio of {v / s:.2f}. Our operator is the exact P1 stiffness with lumped mass; the "
+                "reference's figure used a 4-edge stiffness without the mass, which roughly halves its spectrum."]
+    if name == "fig10":
+        out = []
+        for key, label in (("orthogonality", "||C||_O"), ("laplacian_commutativity", "||C||_L")):
+            v, s = _mean(rows, key, kind="volume"), _mean(rows, key, kind="surface")
+            out.append(f"{label}: volume {v:.3g}, surface {s:.3g} (ratio {v / s:.2f}).")
+        return ["Paper: the quality of ground-truth volumetric maps is comparable to the surface case. Here: "
+                + " ".join(out)]
+    if name == "fig11":
+        v, s = _mean(rows, "volume_mean"), _mean(rows, "surface_mean")
+        return [f"Paper: distortions are comparable, volumes slightly lower. Here: mean relative geodesic "
+                f"distortion {v:.3g} (volume, Dijkstra on tet edges) vs {s:.3g} (surface): "
+                f"{'volume lower' if v < s else 'surface lower'} by {abs(v - s) / max(s, 1e-300):.0%}. "
+                "Dijkstra on edges overestimates geodesics, differently on tet and triangle graphs."]
+    if name == "fig12":
+        ks = sorted({r["k"] for r in rows})
+        means = [_mean(rows, "mean", k=k) for k in ks]
+        ok = all(0 <= r["min"] and r["max"] <= 1 for r in rows)
+        return [f"Paper: the errors lie in [0, 1] and most surface eigenfunctions are reconstructed "
+                f"reasonably. Here: all errors in [0, 1]: {ok}; mean error by k "
+                + ", ".join(f"{k}: {m:.3f}" for k, m in zip(ks, means)) + "."]
+    if name == "fig13":
+        out = []
+        for basis in ("LBO", "CMH"):
+            sel = sorted((r for r in rows if r["basis"] == basis), key=lambda r: r["k"])
+            if sel:
+                out.append(f"{basis} transfer flips {sel[0]['transfer_flips_%']:.1f}% at k={sel[0]['k']} -> "
+                           f"{sel[-1]['transfer_flips_%']:.1f}% at k={sel[-1]['k']}")
+        return ["Paper: flips decrease as the basis grows; CMH aligns the outliers but slows small bases. "
+                "Here (ground-truth map): " + "; ".join(out) + "."]
+    if name == "table3":
+        lines = ["Paper (Su et al. dataset, averages) against ours (mean over the pairs run here):", "",
+                 "| variant | continuity paper / ours | coverage % paper / ours | flips % paper / ours |",
+                 "|---|---|---|---|"]
+        for variant, ref in PAPER_TABLE3.items():
+            if not any(r.get("variant") == variant for r in rows):
+                continue
+            c, cov, f = (_mean(rows, k, variant=variant) for k in ("continuity", "coverage_%", "flips_%"))
+            lines.append(f"| {variant} | {ref['continuity']} / {c:.2f} | {ref['coverage_%']} / {cov:.1f} | "
+                         f"{ref['flips_%']} / {f:.1f} |")
+        lines += ["", "Our maps are automatic (no landmarks, no ground truth). The pairs here include "
+                  "strongly non-isometric expansion cones (prism -> ball, notch -> tetrahedron), which "
+                  "intrinsic descriptors cannot match, and the left/right-symmetric cactus, where an "
+                  "automatic map may flip. The paper's \"Dirichlet %\" has no stated normalisation, so "
+                  "our column (the map's coordinate energy relative to the identity's) is not comparable."]
+        return lines
+    if name == "fig15":
+        lines = ["Paper: the volumetric pipeline is consistently better (higher AUC). Here, AUC volume / surface:",
+                 ""]
+        for pair in dict.fromkeys(r["pair"] for r in rows):
+            for basis in dict.fromkeys(r["basis"] for r in rows):
+                for lm in (0, 5):
+                    v = _mean(rows, "auc", pair=pair, basis=basis, landmarks=lm, space="volume")
+                    s = _mean(rows, "auc", pair=pair, basis=basis, landmarks=lm, space="surface")
+                    if np.isfinite(v) and np.isfinite(s):
+                        lines.append(f"- {pair}, {basis}, {'5 landmarks' if lm else 'automatic'}: "
+                                     f"{v:.3f} / {s:.3f} ({'volume' if v > s else 'surface'} better)")
+        lines += ["", "Why the volume loses on FAUST (measured, docs/matching.md): with an exact volumetric "
+                  "map the boundary traces localise points about as well as the surface basis, but "
+                  "ZoomOut in the volume does not refine a 20 x 20 map: the low volume eigenfunctions "
+                  "are nearly constant across the torso and limbs, so the front and the back are confused "
+                  "and stay confused. A 40 x 40 initial map halves the volume's error."]
+        return lines
+    return []
+
+
+def report(out: Path, quick: bool) -> Path:
+    """REPORT.md from every ``OUT/NAME.json`` present: tables, plots, comparison with the paper, times."""
     import numpy
     import scipy
 
     lines = ["# VolFMaps: the supplementary's experiments, regenerated", "",
              f"Mode: {'quick' if quick else 'full'}; Python {platform.python_version()}, numpy "
-             f"{numpy.__version__}, scipy {scipy.__version__}; command: `python -m core.experiments "
-             f"{' '.join(sys.argv[1:])}`", ""]
-    for name, res in results.items():
-        lines += [f"## {res.get('caption', name)}", "", f"Wall time: {res.get('seconds')} s", ""]
+             f"{numpy.__version__}, scipy {scipy.__version__}. Regenerate with `make reproduce` "
+             "(`python -m core.experiments all --out reports`); each experiment's exact options are in "
+             "its JSON file.", ""]
+    for name in EXPERIMENTS:
+        path = out / f"{name}.json"
+        if not path.is_file():
+            continue
+        res = json.loads(path.read_text())
+        lines += [f"## {res.get('caption', name)}", ""]
         if "failed" in res:
             lines += [f"Not run: {res['failed']}", ""]
             continue
-        lines += [f"![{name}]({name}.png)", "", _table(res["rows"]), ""]
+        lines += [f"Wall time: {res.get('seconds')} s ({res.get('mode', 'full')} mode)", "",
+                  f"![{name}]({name}.png)", "", _table(res["rows"]), ""]
+        lines += discussion(name, res) + [""]
     path = out / "REPORT.md"
     path.write_text("\n".join(lines))
     return path
@@ -362,15 +548,14 @@ def main(argv: list[str] | None = None) -> int:
     args = parser.parse_args(argv)
     data, out = Path(args.data), Path(args.out)
     names = EXPERIMENTS if args.name == "all" else (args.name,)
-    results = {}
     for name in names:
         try:
-            results[name] = run(name, data, out, args.quick)
+            run(name, data, out, args.quick)
         except VolFMapsError as exc:
             print(f"[{name}] not run: {exc}", flush=True)
-            results[name] = {"failed": str(exc), "caption": name}
-    if args.name == "all":
-        print(f"wrote {report(results, out, args.quick)}")
+            out.mkdir(parents=True, exist_ok=True)
+            (out / f"{name}.json").write_text(json.dumps({"failed": str(exc), "caption": name}))
+    print(f"wrote {report(out, args.quick)}")
     return 0
 
 
