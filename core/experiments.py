@@ -64,12 +64,31 @@ def volume_pairs(data: Path, quick: bool) -> list[tuple[str, TetMesh, TetMesh]]:
         ma, mb = read_mesh(a), read_mesh(b)
         if isinstance(ma, TetMesh) and isinstance(mb, TetMesh) and np.array_equal(ma.tets, mb.tets):
             pairs.append((name, ma, mb))
+    if not quick:
+        pairs += faust_volume_pairs(data)
     if not pairs:
         raise VolFMapsError(f"no same-connectivity tet pairs found under {data}")
     pairs.sort(key=lambda p: p[1].n_vertices)
     if quick:
         return [p for p in pairs if p[1].n_vertices >= 150][:1] or pairs[:1]
     return pairs
+
+
+def faust_volume_pairs(data: Path) -> list[tuple[str, TetMesh, TetMesh]]:
+    """FAUST 090 -> 089 as a same-connectivity volume pair (when ``data`` holds surface/faust).
+
+    fTetWild fills 090 (preset balanced) and the tet mesh follows the registration onto 089 by
+    :func:`core.shapes.deform_with_surface`. fTetWild varies run to run, so this pair does too.
+    """
+    from .shapes import deform_with_surface
+    from .tetrahedralize import tetrahedralize
+
+    faust = data / "surface" / "faust"
+    if not (faust / "tr_reg_090.off").is_file() or not (faust / "tr_reg_089.off").is_file():
+        return []
+    a_surf, b_surf = read_mesh(faust / "tr_reg_090.off"), read_mesh(faust / "tr_reg_089.off")
+    a, _ = tetrahedralize(a_surf, "balanced")
+    return [("FAUST 090->089 (tets)", a, deform_with_surface(a, a_surf, b_surf.vertices))]
 
 
 def _unit(mesh):

@@ -172,3 +172,49 @@ def twisted_bar(
         x, z = (radius - z) * np.sin(theta), radius - (radius - z) * np.cos(theta)
     deformed = TetMesh(np.column_stack([x, y, z]), rest.tets)
     return TetMesh(p, rest.tets), deformed
+
+
+def deform_with_surface(tet_mesh: TetMesh, surface: TriMesh, deformed_vertices: np.ndarray) -> TetMesh:
+    """Carry a tet mesh along a deformation of the surface it fills (same connectivity).
+
+    The boundary vertices of ``tet_mesh`` are located on ``surface`` (closest point, barycentric
+    weights), moved with the same weights on the deformed surface, and the interior follows by
+    harmonic extension (the cotangent stiffness of ``tet_mesh``, Dirichlet on the boundary). This
+    turns two registered surfaces (e.g. FAUST poses) into a same-connectivity volume pair whose
+    ground truth is the identity.
+
+    Parameters
+    ----------
+    tet_mesh : TetMesh
+        A tetrahedralisation of ``surface``'s interior.
+    surface : TriMesh
+    deformed_vertices : (surface.n_vertices, 3) float ndarray
+        The surface's vertices after the deformation.
+
+    Returns
+    -------
+    TetMesh
+        Same tets, new vertex positions (a few tets may invert where the interior folds).
+    """
+    import scipy.sparse.linalg as sla
+
+    from .errors import MeshError
+    from .operators import tet_cotangent_stiffness
+    from .tetrahedralize import locate_on_surface
+
+    deformed_vertices = np.asarray(deformed_vertices, dtype=np.float64)
+    if deformed_vertices.shape != surface.vertices.shape:
+        raise MeshError(
+            f"deformed_vertices must be {surface.vertices.shape} like the surface's, got {deformed_vertices.shape}"
+        )
+    bnd = tet_mesh.boundary.vertex_ids
+    face, weights, _ = locate_on_surface(tet_mesh.vertices[bnd], surface)
+    moved = np.einsum("ij,ijk->ik", weights, deformed_vertices[surface.faces[face]])
+    interior = np.setdiff1d(np.arange(tet_mesh.n_vertices), bnd)
+    X = tet_mesh.vertices.copy()
+    X[bnd] = moved
+    if len(interior):
+        S = tet_cotangent_stiffness(tet_mesh.vertices, tet_mesh.tets).tocsr()
+        rhs = -(S[interior][:, bnd] @ moved)
+        X[interior] = sla.splu(S[interior][:, interior].tocsc()).solve(rhs)
+    return TetMesh(X, tet_mesh.tets)

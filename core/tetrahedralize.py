@@ -31,6 +31,7 @@ __all__ = [
     "tetrahedralize",
     "embed_surface",
     "closest_points_on_triangles",
+    "locate_on_surface",
     "tet_quality",
 ]
 
@@ -189,6 +190,53 @@ def closest_points_on_triangles(
     return w, np.einsum("ij,ij->i", closest - points, closest - points)
 
 
+def locate_on_surface(
+    points: np.ndarray, surface: TriMesh, candidates: int = 16
+) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """Closest point of ``surface`` to each point, as a face and barycentric weights.
+
+    Parameters
+    ----------
+    points : (m, 3) float ndarray
+    surface : TriMesh
+    candidates : int
+        Faces tested per point: the ones whose centroids are nearest, plus all faces around the
+        nearest surface vertex (which catches long thin faces whose centroids are far).
+
+    Returns
+    -------
+    face : (m,) int ndarray
+    weights : (m, 3) float ndarray
+        Barycentric weights in that face (non-negative, sum to 1).
+    distance : (m,) float ndarray
+    """
+    points = np.asarray(points, dtype=np.float64)
+    V, faces = surface.vertices, surface.faces
+    nf = len(faces)
+    k = int(min(candidates, nf))
+    centroids = V[faces].mean(axis=1)
+    _, cand = cKDTree(centroids).query(points, k=k)
+    cand = np.asarray(cand).reshape(len(points), k)
+    _, nearest = cKDTree(V).query(points)
+    vf = sp.csr_matrix((np.ones(3 * nf), (faces.ravel(), np.repeat(np.arange(nf), 3))), shape=(len(V), nf))
+    ring_width = max(int(np.diff(vf.indptr).max()), 1)
+    ring = np.full((len(points), ring_width), -1, dtype=np.int64)
+    starts = vf.indptr[nearest]
+    counts = np.diff(vf.indptr)[nearest]
+    col = np.arange(ring_width)
+    valid = col[None, :] < counts[:, None]
+    ring[valid] = vf.indices[(starts[:, None] + col[None, :])[valid]]
+    ring = np.where(ring < 0, cand[:, :1], ring)
+    cand = np.concatenate([cand, ring], axis=1)
+    m, kk = cand.shape
+    pts = np.repeat(points, kk, axis=0)
+    f = faces[cand.ravel()]
+    w, d2 = closest_points_on_triangles(pts, V[f[:, 0]], V[f[:, 1]], V[f[:, 2]])
+    best = np.argmin(d2.reshape(m, kk), axis=1)
+    flat = np.arange(m) * kk + best
+    return cand.ravel()[flat], w[flat], np.sqrt(d2[flat])
+
+
 def embed_surface(surface: TriMesh, tet_mesh: TetMesh, candidates: int = 16) -> SurfaceEmbedding:
     """Locate each vertex of ``surface`` on the boundary of ``tet_mesh``.
 
@@ -198,49 +246,20 @@ def embed_surface(surface: TriMesh, tet_mesh: TetMesh, candidates: int = 16) -> 
         The original surface (any vertices: they need not be tet vertices).
     tet_mesh : TetMesh
     candidates : int
-        Boundary faces tested per vertex: the ones whose centroids are nearest, plus all faces
-        around the nearest boundary vertex.
+        See :func:`locate_on_surface`.
 
     Returns
     -------
     SurfaceEmbedding
     """
     bnd = tet_mesh.boundary
-    V = tet_mesh.vertices
-    faces = bnd.faces
-    nf = len(faces)
-    k = int(min(candidates, nf))
-    centroids = V[faces].mean(axis=1)
-    _, cand = cKDTree(centroids).query(surface.vertices, k=k)
-    cand = np.asarray(cand).reshape(len(surface.vertices), k)
-    # faces around the nearest boundary vertex catch long thin faces whose centroids are far
-    _, nearest_local = cKDTree(bnd.surface.vertices).query(surface.vertices)
-    vf = sp.csr_matrix(
-        (np.ones(3 * nf), (bnd.surface.faces.ravel(), np.repeat(np.arange(nf), 3))),
-        shape=(bnd.surface.n_vertices, nf),
-    )
-    ring_width = int(np.diff(vf.indptr).max())
-    ring = np.full((len(surface.vertices), ring_width), -1, dtype=np.int64)
-    starts = vf.indptr[nearest_local]
-    counts = np.diff(vf.indptr)[nearest_local]
-    col = np.arange(ring_width)
-    valid = col[None, :] < counts[:, None]
-    ring[valid] = vf.indices[(starts[:, None] + col[None, :])[valid]]
-    ring = np.where(ring < 0, cand[:, :1], ring)
-    cand = np.concatenate([cand, ring], axis=1)
-    ns, kk = cand.shape
-    pts = np.repeat(surface.vertices, kk, axis=0)
-    f = faces[cand.ravel()]
-    w, d2 = closest_points_on_triangles(pts, V[f[:, 0]], V[f[:, 1]], V[f[:, 2]])
-    best = np.argmin(d2.reshape(ns, kk), axis=1)
-    flat = np.arange(ns) * kk + best
-    face = cand.ravel()[flat]
+    face, weights, distance = locate_on_surface(surface.vertices, bnd.surface, candidates)
     return SurfaceEmbedding(
         face=face,
         tet=bnd.face_tet[face],
-        vertex_ids=faces[face],
-        weights=w[flat],
-        distance=np.sqrt(d2[flat]),
+        vertex_ids=bnd.faces[face],
+        weights=weights,
+        distance=distance,
         n_tet_vertices=tet_mesh.n_vertices,
     )
 

@@ -296,3 +296,17 @@ def test_disk_cache_makes_surface_matches_repeatable(tmp_path):
     assert np.array_equal(first.surface_map, again.surface_map)
     assert np.array_equal(first.source_tets.tets, again.source_tets.tets)
     assert len(DiskCache(tmp_path / "cache")) == 4
+
+
+def test_deform_with_surface_reproduces_an_affine_map_exactly():
+    """Linear elements reproduce linear functions: the harmonic interior of an affine boundary map is affine."""
+    from core.shapes import deform_with_surface
+
+    ball = ball_tet_mesh(5)
+    surface = ball.boundary.surface
+    A = np.array([[2.0, 0.3, 0.0], [0.0, 1.0, -0.2], [0.1, 0.0, 0.7]])
+    moved = deform_with_surface(ball, surface, surface.vertices @ A.T + [1.0, 2.0, 3.0])
+    np.testing.assert_allclose(moved.vertices, ball.vertices @ A.T + [1.0, 2.0, 3.0], atol=1e-9)
+    assert np.array_equal(moved.tets, ball.tets)
+    with pytest.raises(VolFMapsError, match="deformed_vertices"):
+        deform_with_surface(ball, surface, surface.vertices[:-1])
