@@ -44,8 +44,18 @@ EXPERIMENTS = ("fig9", "fig10", "fig11", "fig12", "fig13", "table3", "fig15")
 # data
 
 
+_PAIRS: dict = {}
+
+
 def volume_pairs(data: Path, quick: bool) -> list[tuple[str, TetMesh, TetMesh]]:
-    """Same-connectivity tet pairs found under ``data`` (smallest first)."""
+    """Same-connectivity tet pairs found under ``data`` (smallest first; read once per process)."""
+    key = (Path(data).resolve(), quick)
+    if key not in _PAIRS:
+        _PAIRS[key] = _find_volume_pairs(Path(data), quick)
+    return _PAIRS[key]
+
+
+def _find_volume_pairs(data: Path, quick: bool) -> list[tuple[str, TetMesh, TetMesh]]:
     found: list[tuple[str, Path, Path]] = []
     for dom in sorted(data.rglob("*.domain.mesh")):
         cod = dom.with_name(dom.name.replace(".domain.", ".codomain."))
