@@ -114,6 +114,24 @@ def test_match_is_cached_and_leaves_meshes_unchanged(scene, ext):
     assert third["reused"] is False and "eigenbasis" in third["cache_hits"]
 
 
+def test_kept_tet_meshes_make_a_new_session_repeat_the_match(scene, ext, tmp_path):
+    """With a cache folder, a new session (caches cleared) reuses the tets and gets the same map."""
+    state = __import__(f"{ext.__name__}.volfmaps_addon.state", fromlist=["clear"])
+    src, tgt = pair(scene)
+    scene.volfmaps.cache_directory = str(tmp_path / "kept")
+    scene.volfmaps.k_init = 10
+    assert bpy.ops.volfmaps.match() == {"FINISHED"}
+    first = state.MATCHES[("Src", "Tgt")].result
+    assert first.diagnostics["sizes"]["k_init"] == 10
+    state.clear()  # what a restart of Blender forgets
+    assert bpy.ops.volfmaps.match() == {"FINISHED"}
+    again = json.loads(scene.volfmaps.last_report)
+    assert again["reused"] is False and set(again["cache_hits"]) == {"tetrahedralize", "eigenbasis"}
+    second = state.MATCHES[("Src", "Tgt")].result
+    assert np.array_equal(first.surface_map, second.surface_map)
+    assert np.array_equal(first.source_tets.tets, second.source_tets.tets)
+
+
 def test_transfer_volume_writes_point_cloud_and_tet_objects(scene, ext):
     src, tgt = pair(scene)
     assert bpy.ops.volfmaps.transfer_volume() == {"FINISHED"}

@@ -51,6 +51,8 @@ def _parser() -> argparse.ArgumentParser:
                         help="tetrahedralisation resolution (default: balanced)")
         sp.add_argument("--keep-scene", action="store_true",
                         help="add to the current scene instead of starting from an empty one")
+        sp.add_argument("--cache-dir", default="",
+                        help="keep tet meshes and eigenbases in this folder, so reruns repeat exactly")
 
     t = sub.add_parser("tetrahedralize", help="fill a mesh with tetrahedra")
     common(t, pair=False)
@@ -65,6 +67,7 @@ def _parser() -> argparse.ArgumentParser:
         m.add_argument("--landmark-prefix", default="landmark",
                        help="vertex-group prefix of landmark pairs (with --correspondence landmarks)")
         m.add_argument("--n-eigen", type=int, default=200, help="eigenfunctions per shape (default: 200)")
+        m.add_argument("--k-init", type=int, default=20, help="initial functional-map size (default: 20)")
         m.add_argument("--k-final", type=int, default=120, help="functional-map size after ZoomOut (default: 120)")
         m.add_argument("--zoomout", choices=["full", "fast"], default="full",
                        help="full-resolution ZoomOut or fast ZoomOut on samples (default: full)")
@@ -107,6 +110,7 @@ def main(argv: list[str] | None = None) -> int:
         bpy.ops.wm.read_homefile(use_empty=True)
     scene = bpy.context.scene
     settings = scene.volfmaps
+    settings.cache_directory = str(Path(args.cache_dir).resolve()) if args.cache_dir else ""
     try:
         if args.command == "tetrahedralize":
             obj = load_object(args.mesh)
@@ -123,6 +127,7 @@ def main(argv: list[str] | None = None) -> int:
             settings.correspondence = args.correspondence
             settings.landmark_prefix = args.landmark_prefix
             settings.n_eigen = args.n_eigen
+            settings.k_init = args.k_init
             settings.k_final = args.k_final
             settings.zoomout = args.zoomout
             _run(bpy.ops.volfmaps.match)

@@ -110,19 +110,21 @@ class VOLFMAPS_OT_tetrahedralize(AsyncOperatorMixin, bpy.types.Operator):
         objs = [o for o in context.selected_objects if o.type == "MESH"]
         return {"names": [o.name for o in objs],
                 "meshes": [object_to_trimesh(o, "selected mesh") for o in objs],
-                "preset": context.scene.volfmaps.preset}
+                "preset": context.scene.volfmaps.preset,
+                "cache_dir": context.scene.volfmaps.cache_path()}
 
     def compute(self, payload, progress=None, cancel=None):
         out = []
         n = len(payload["meshes"])
+        cache = state.core_cache(payload["cache_dir"])
         for i, mesh in enumerate(payload["meshes"]):
             key = ("tetrahedralize", mesh_digest(mesh), payload["preset"])
-            if key not in state.CORE_CACHE:
+            if key not in cache:
                 def sub(f, msg, i=i):
                     if progress is not None:
                         progress((i + f) / n, msg)
-                state.CORE_CACHE[key] = tetrahedralize(mesh, payload["preset"], progress=sub, cancel=cancel)
-            out.append(state.CORE_CACHE[key])
+                cache[key] = tetrahedralize(mesh, payload["preset"], progress=sub, cancel=cancel)
+            out.append(cache[key])
         return out
 
     def finish(self, context, payload, result):
@@ -165,7 +167,7 @@ class _PairOperator(AsyncOperatorMixin):
         src, tgt = object_to_trimesh(source, "source"), object_to_trimesh(target, "target")
         key = (mesh_digest(src), mesh_digest(tgt), repr(options))
         return {"source": source.name, "target": target.name, "src": src, "tgt": tgt,
-                "options": options, "key": key}
+                "options": options, "key": key, "cache_dir": settings.cache_path()}
 
     writes_target = False
 
@@ -174,7 +176,7 @@ class _PairOperator(AsyncOperatorMixin):
         if stored is not None and stored.key == payload["key"]:
             return stored.result, True
         result = match(payload["src"], payload["tgt"], payload["options"], progress, cancel,
-                       cache=state.CORE_CACHE)
+                       cache=state.core_cache(payload["cache_dir"]))
         return result, False
 
     def finish(self, context, payload, result):

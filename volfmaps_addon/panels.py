@@ -36,10 +36,12 @@ class VIEW3D_PT_volfmaps(bpy.types.Panel):
         row = box.row(align=True)
         row.prop(settings, "n_eigen")
         row.prop(settings, "k_final")
+        box.prop(settings, "k_init")
         box.prop(settings, "correspondence")
         if settings.correspondence == "landmarks":
             box.prop(settings, "landmark_prefix")
         box.prop(settings, "zoomout")
+        box.prop(settings, "cache_directory")
 
         box = layout.box()
         box.label(text="Run", icon="PLAY")

@@ -71,6 +71,14 @@ class VolFMapsSettings(bpy.types.PropertyGroup):
         default="full",
         description="Spectral refinement of the functional map",
     )
+    k_init: IntProperty(name="Initial map", default=20, min=2, max=200,
+                        description="Size of the initial functional map (the paper: 20; 40 is better for "
+                                    "volumes, see docs/matching.md)")
+    cache_directory: StringProperty(
+        name="Keep tet meshes in", default="", subtype="DIR_PATH",
+        description="Folder where tetrahedralisations and eigenbases are kept between sessions, so a match "
+                    "repeats exactly (fTetWild varies run to run). Empty: this session only",
+    )
     output_points: BoolProperty(name="Point cloud", default=True,
                                 description="Write the transferred volume as a point cloud")
     output_tets: BoolProperty(name="Tet mesh", default=True,
@@ -85,10 +93,15 @@ class VolFMapsSettings(bpy.types.PropertyGroup):
             landmarks=landmarks,
             basis=self.basis,
             n_eigen=self.n_eigen,
+            k_init=min(self.k_init, self.k_final, self.n_eigen),
             k_final=min(self.k_final, self.n_eigen),
             zoomout=self.zoomout,
             preset=self.preset,
         )
+
+    def cache_path(self) -> str:
+        """Absolute path of ``cache_directory`` ('' when unset)."""
+        return bpy.path.abspath(self.cache_directory) if self.cache_directory.strip() else ""
 
     def report_dict(self) -> dict:
         """The last run's report, parsed ({} when there is none)."""
