@@ -2,10 +2,9 @@
 
 import numpy as np
 import pytest
-from conftest import data_file
 from scipy.optimize import check_grad
 
-from core import MatchOptions, TetMesh, VolFMapsError, cmh_basis, eigen_basis, match, metrics, read_mesh
+from core import MatchOptions, TetMesh, VolFMapsError, cmh_basis, eigen_basis, match, metrics
 from core.descriptors import hks, wkm, wks
 from core.fmap import FmapEnergyWeights, _energy_and_grad, fmap_energy_terms
 from core.gradients import gradient_operator, orientation_operator
@@ -232,15 +231,6 @@ def test_cancel_stops_match_quickly(bar_pair):
         match(rest, bent, MatchOptions(n_eigen=60, k_final=40), progress=progress,
               cancel=lambda: len(calls) > 3)
     assert time.perf_counter() - start < 5.0
-
-
-def test_faust_same_connectivity_through_the_volume():
-    src = read_mesh(data_file("surface/faust/tr_reg_090.off"))
-    tgt = read_mesh(data_file("surface/faust/tr_reg_089.off"))
-    lm = farthest_point_sampling(tgt.vertices, 5)
-    r = match(src, tgt, MatchOptions(correspondence="landmarks", landmarks=np.column_stack([lm, lm])))
-    err = metrics.euclidean_error(r.surface_map, np.arange(tgt.n_vertices), src.vertices).mean()
-    assert err < 0.15  # metres; the numbers against the surface pipeline are in docs/matching.md
 
 
 def test_cache_reuses_bases_and_gives_the_same_result(bar_pair):

@@ -1,0 +1,77 @@
+"""Surface matching through the volume (Alg. 3) on the shared pairs with ground truth.
+
+The thresholds sit above the errors measured in docs/matching.md with room for fTetWild's
+run-to-run variation (it is not deterministic); a wrong or flipped map is far above them.
+"""
+
+import numpy as np
+import pytest
+from conftest import DATA
+
+from core import MatchOptions, match, metrics
+from core.experiments import surface_pairs
+from core.pointmap import farthest_point_sampling
+
+
+@pytest.fixture(scope="module")
+def pairs():
+    if not (DATA / "surface").is_dir():
+        pytest.skip(f"shared surface data not found under {DATA} (set VOLFMAPS_DATA)")
+    found = {p["name"].split(" ")[0]: p for p in surface_pairs(DATA, quick=False)}
+    return found
+
+
+def _landmarks(pair, n=5):
+    covered = pair["covered"]
+    lm_t = covered[farthest_point_sampling(pair["target"].vertices[covered], n)]
+    return np.column_stack([pair["gt"][lm_t], lm_t])
+
+
+def _errors(result, pair):
+    sample = pair["covered"][:: max(1, len(pair["covered"]) // 1500)]
+    err = metrics.geodesic_error(result.surface_map[sample], pair["gt"][sample], pair["source"])
+    mirror = None
+    if pair["sym"] is not None:
+        mirror = metrics.geodesic_error(result.surface_map[sample], pair["sym"][sample], pair["source"])
+    return err, mirror
+
+
+@pytest.mark.parametrize("space, limit", [("volume", 0.07), ("surface", 0.03)])
+def test_faust_with_landmarks(pairs, space, limit):
+    """Measured 0.035 m (volume) and 0.019 m (surface) with a 40 x 40 initial map."""
+    if "FAUST" not in pairs:
+        pytest.skip("FAUST pair not found")
+    pair = pairs["FAUST"]
+    opts = MatchOptions(space=space, k_init=40, correspondence="landmarks", landmarks=_landmarks(pair),
+                        transfer_volume=False)
+    r = match(pair["source"], pair["target"], opts)
+    err = metrics.euclidean_error(r.surface_map, pair["gt"], pair["source"].vertices).mean()
+    assert err < limit
+
+
+def test_faust_r_automatic_volume_map_is_not_a_symmetric_flip(pairs):
+    """Different connectivity, no landmarks: measured 0.023 (geodesic / sqrt(area)), mirror 0.54."""
+    if "FAUST_r" not in pairs:
+        pytest.skip("FAUST_r pair not found")
+    pair = pairs["FAUST_r"]
+    r = match(pair["source"], pair["target"], MatchOptions(transfer_volume=False))
+    err, mirror = _errors(r, pair)
+    assert err.mean() < 0.05
+    assert mirror.mean() > 5 * err.mean()
+
+
+def test_cat_to_lion_non_isometric(pairs):
+    """Approximate truth (pyFM's lion2cat): measured 0.090 with 5 landmarks; automatic must not crash."""
+    if "cat->lion" not in pairs:
+        pytest.skip("cat/lion pair not found")
+    pair = pairs["cat->lion"]
+    cache: dict = {}
+    auto = match(pair["source"], pair["target"], MatchOptions(transfer_volume=False), cache=cache)
+    err_auto, _ = _errors(auto, pair)
+    assert np.isfinite(err_auto).all()
+    lm = match(pair["source"], pair["target"],
+               MatchOptions(correspondence="landmarks", landmarks=_landmarks(pair), transfer_volume=False),
+               cache=cache)
+    err_lm, _ = _errors(lm, pair)
+    assert err_lm.mean() < 0.15
+    assert set(lm.diagnostics["cache_hits"]) == {"tetrahedralize", "eigenbasis"}
