@@ -179,8 +179,10 @@ def fig12(data: Path, quick: bool) -> dict:
             if k > kmax:
                 continue
             err = boundary_trace_reconstruction_error(traces[:, :k], sb.functions[:, :k], sb.mass)
+            # the first 10 surface eigenfunctions from k traces: nested spans, so this cannot grow with k
+            first = boundary_trace_reconstruction_error(traces[:, :k], sb.functions[:, :min(10, k)], sb.mass)
             rows.append({"pair": name, "k": k, "mean": float(err.mean()), "min": float(err.min()),
-                         "max": float(err.max()), "errors": err.tolist()})
+                         "max": float(err.max()), "first10_mean": float(first.mean()), "errors": err.tolist()})
     return {"rows": rows, "caption": "Fig. 12: boundary-trace reconstruction error per surface eigenfunction"}
 
 
@@ -350,8 +352,8 @@ def plot(name: str, result: dict, path: Path) -> None:
     import matplotlib.pyplot as plt
 
     rows = [r for r in result["rows"] if "error" not in r]
-    if name == "fig15":
-        _plot_fig15(rows, result["caption"], path, plt)
+    if name in ("fig12", "fig13", "fig15"):
+        {"fig12": _plot_fig12, "fig13": _plot_fig13, "fig15": _plot_fig15}[name](rows, result["caption"], path, plt)
         return
     fig, ax = plt.subplots(figsize=(7, 4))
     if name == "fig9":
@@ -374,20 +376,6 @@ def plot(name: str, result: dict, path: Path) -> None:
                    label=kind)
         ax.set_xticks(x, [r["pair"] for r in rows])
         ax.set_ylabel("relative geodesic distortion")
-    elif name == "fig12":
-        data = [r["errors"] for r in rows]
-        ax.boxplot(data)
-        ax.set_xticks(np.arange(1, len(rows) + 1), [f"{r['pair']}\nk={r['k']}" for r in rows])
-        ax.set_ylabel("reconstruction error (eq. 19)")
-        ax.set_ylim(-0.02, 1.02)
-    elif name == "fig13":
-        for key in ("transfer_flips_%", "extrapolation_flips_%"):
-            for basis in ("LBO", "CMH"):
-                sel = [r for r in rows if r["basis"] == basis]
-                ax.plot([r["k"] for r in sel], [r[key] for r in sel], marker="o",
-                        label=f"{key.split('_')[0]} {basis}")
-        ax.set_xlabel("basis size k")
-        ax.set_ylabel("flipped tets (%)")
     elif name == "table3":
         x = np.arange(len(rows))
         ax.bar(x, [r["flips_%"] for r in rows])
@@ -396,6 +384,44 @@ def plot(name: str, result: dict, path: Path) -> None:
     ax.set_title(result["caption"], fontsize=9)
     if ax.get_legend_handles_labels()[0]:
         ax.legend(fontsize=7)
+    fig.tight_layout()
+    fig.savefig(path, dpi=110)
+    plt.close(fig)
+
+
+def _plot_fig12(rows: list[dict], caption: str, path: Path, plt) -> None:
+    pairs = list(dict.fromkeys(r["pair"] for r in rows))
+    fig, axes = plt.subplots(1, len(pairs), figsize=(2.6 * len(pairs) + 1, 3.8), squeeze=False, sharey=True)
+    for ax, pair in zip(axes[0], pairs):
+        sel = [r for r in rows if r["pair"] == pair]
+        ax.boxplot([r["errors"] for r in sel])
+        ax.set_xticks(np.arange(1, len(sel) + 1), [str(r["k"]) for r in sel])
+        ax.set_title(pair, fontsize=8)
+        ax.set_xlabel("k (basis size)")
+        ax.set_ylim(-0.02, 1.02)
+    axes[0][0].set_ylabel("reconstruction error (eq. 19)")
+    fig.suptitle(caption, fontsize=9)
+    fig.tight_layout()
+    fig.savefig(path, dpi=110)
+    plt.close(fig)
+
+
+def _plot_fig13(rows: list[dict], caption: str, path: Path, plt) -> None:
+    fig, axes = plt.subplots(1, 4, figsize=(16, 3.8), sharey=True)
+    panels = [(key, basis) for key in ("transfer_flips_%", "extrapolation_flips_%") for basis in ("LBO", "CMH")]
+    for ax, (key, basis) in zip(axes, panels):
+        sel = [r for r in rows if r["basis"] == basis]
+        for pair in dict.fromkeys(r["pair"] for r in sel):
+            pr = sorted((r for r in sel if r["pair"] == pair), key=lambda r: r["k"])
+            ax.plot([r["k"] for r in pr], [r[key] for r in pr], marker=".", lw=1, label=pair)
+        ks = sorted({r["k"] for r in sel})
+        ax.plot(ks, [_mean(sel, key, k=k) for k in ks], color="black", lw=2.5, label="mean")
+        ax.set_title(f"{'coordinate transfer' if key.startswith('transfer') else 'extrapolation'}, {basis}",
+                     fontsize=9)
+        ax.set_xlabel("basis size k")
+    axes[0].set_ylabel("flipped tets (%)")
+    axes[-1].legend(fontsize=7)
+    fig.suptitle(caption, fontsize=9)
     fig.tight_layout()
     fig.savefig(path, dpi=110)
     plt.close(fig)
@@ -491,9 +517,13 @@ def discussion(name: str, result: dict) -> list[str]:
         ks = sorted({r["k"] for r in rows})
         means = [_mean(rows, "mean", k=k) for k in ks]
         ok = all(0 <= r["min"] and r["max"] <= 1 for r in rows)
+        first = [_mean(rows, "first10_mean", k=k) for k in ks]
         return [f"Paper: the errors lie in [0, 1] and most surface eigenfunctions are reconstructed "
-                f"reasonably. Here: all errors in [0, 1]: {ok}; mean error by k "
-                + ", ".join(f"{k}: {m:.3f}" for k, m in zip(ks, means)) + "."]
+                f"reasonably. Here: all errors in [0, 1]: {ok}; mean error of the first k surface "
+                "eigenfunctions from k traces, by k: " + ", ".join(f"{k}: {m:.3f}" for k, m in zip(ks, means))
+                + ". That mean need not fall, since each k adds harder, higher-frequency functions. The error "
+                "of a FIXED set (the first 10 surface eigenfunctions) does fall as traces are added: "
+                + ", ".join(f"{k}: {m:.3f}" for k, m in zip(ks, first)) + "."]
     if name == "fig13":
         out = []
         for basis in ("LBO", "CMH"):
@@ -570,12 +600,21 @@ def main(argv: list[str] | None = None) -> int:
     """Command line entry point."""
     parser = argparse.ArgumentParser(prog="python -m core.experiments", description=__doc__,
                                      formatter_class=argparse.RawDescriptionHelpFormatter)
-    parser.add_argument("name", choices=[*EXPERIMENTS, "all"])
+    parser.add_argument("name", choices=[*EXPERIMENTS, "all", "report"],
+                        help="an experiment, all of them, or 'report' (re-plot and rebuild REPORT.md from OUT/*.json)")
     parser.add_argument("--data", default=str(Path(__file__).resolve().parents[2] / "shared" / "data"))
     parser.add_argument("--out", default="reports")
     parser.add_argument("--quick", action="store_true", help="smallest pair, small sizes (CI)")
     args = parser.parse_args(argv)
     data, out = Path(args.data), Path(args.out)
+    if args.name == "report":
+        for name in EXPERIMENTS:
+            path = out / f"{name}.json"
+            result = json.loads(path.read_text()) if path.is_file() else {}
+            if result.get("rows"):
+                plot(name, result, out / f"{name}.png")
+        print(f"wrote {report(out, args.quick)}")
+        return 0
     names = EXPERIMENTS if args.name == "all" else (args.name,)
     for name in names:
         try:

@@ -54,12 +54,16 @@ def test_flips_decrease_as_the_basis_grows_on_cactus():
         assert all(x > y for x, y in zip(errors, errors[1:]))
 
 
-def test_trace_reconstruction_errors_lie_in_unit_interval():
+def test_trace_reconstruction_errors_lie_in_unit_interval_and_decrease_with_k():
     data_file("volumetric/cactus/cactusA.mesh")
     rows = E.fig12(DATA / "volumetric" / "cactus", quick=True)["rows"]
     for r in rows:
         e = np.array(r["errors"])
         assert e.min() >= -1e-12 and e.max() <= 1 + 1e-12
+    # the same surface eigenfunctions are reconstructed better from more traces
+    first = [r["first10_mean"] for r in sorted(rows, key=lambda r: r["k"])]
+    assert len(first) >= 2 and all(a > b for a, b in zip(first, first[1:]))
+    assert 0 < first[-1] < 0.5
 
 
 def test_quick_report_regenerates_with_finite_numbers(tmp_path):
