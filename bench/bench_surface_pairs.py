@@ -8,7 +8,8 @@ on the source surface / sqrt(area), the AUC of its cumulative curve, the mean Eu
 for FAUST_r whether the map is closer to the mirrored truth (a symmetric flip, a failure). Writes
 bench/results/surface_pairs.json.
 
-    python bench/bench_surface_pairs.py [--pairs FAUST FAUST_r cat] [--k-init 20 40] [--reverse]
+    python bench/bench_surface_pairs.py [--pairs FAUST FAUST_r cat] [--k-init 20 40] [--orientation 0 0.01]
+        [--reverse]
 """
 
 from __future__ import annotations
@@ -21,7 +22,7 @@ from _common import ROOT, isolated, print_table, write_results
 DATA = ROOT.parent / "shared" / "data"
 
 
-def case(prefix: str, space: str, landmarks: bool, k_init: int, reverse: bool) -> dict:
+def case(prefix: str, space: str, landmarks: bool, k_init: int, reverse: bool, orientation: float = 0.0) -> dict:
     import core
     from core import metrics
     from core.experiments import surface_pairs
@@ -32,14 +33,15 @@ def case(prefix: str, space: str, landmarks: bool, k_init: int, reverse: bool) -
     name = pair["name"]
     if reverse:  # only for identity ground truth (same connectivity)
         s, t, name = t, s, f"{name} reversed"
-    opts = {"space": space, "k_init": k_init}
+    opts = {"space": space, "k_init": k_init, "orientation_weight": orientation}
     if landmarks:
         lm_t = covered[farthest_point_sampling(t.vertices[covered], 5)]
         opts.update(correspondence="landmarks", landmarks=np.column_stack([gt[lm_t], lm_t]))
     r = core.match(s, t, core.MatchOptions(**opts))
     sample = covered[:: max(1, len(covered) // 1500)]
     err = metrics.geodesic_error(r.surface_map[sample], gt[sample], s)
-    out = {"pair": name, "space": space, "k_init": k_init, "landmarks": 5 if landmarks else 0,
+    out = {"pair": name, "space": space, "k_init": k_init, "orientation": orientation,
+           "landmarks": 5 if landmarks else 0,
            "mean_geodesic": float(err.mean()), "auc": metrics.auc(err),
            "mean_euclidean": float(metrics.euclidean_error(r.surface_map[sample], gt[sample], s.vertices).mean()),
            "seconds": r.diagnostics["total_seconds"]}
@@ -56,15 +58,18 @@ def main() -> None:
                         help="name prefixes of core.experiments.surface_pairs")
     parser.add_argument("--k-init", type=int, nargs="+", default=[20, 40])
     parser.add_argument("--reverse", action="store_true", help="swap source and target (FAUST only)")
+    parser.add_argument("--orientation", type=float, nargs="+", default=[0.0],
+                        help="orientation-term weights to run (default: 0)")
     args = parser.parse_args()
     rows = []
     for pair in args.pairs:
         for k_init in args.k_init:
-            for landmarks in (False, True):
-                for space in ("surface", "volume"):
-                    rows.append(isolated(case, pair, space, landmarks, k_init, args.reverse))
-                    print(rows[-1], flush=True)
-    print_table(rows, ["pair", "space", "k_init", "landmarks", "mean_geodesic", "auc", "mean_euclidean",
+            for orientation in args.orientation:
+                for landmarks in (False, True):
+                    for space in ("surface", "volume"):
+                        rows.append(isolated(case, pair, space, landmarks, k_init, args.reverse, orientation))
+                        print(rows[-1], flush=True)
+    print_table(rows, ["pair", "space", "k_init", "orientation", "landmarks", "mean_geodesic", "auc", "mean_euclidean",
                        "mirror_error", "symmetric_flip", "seconds", "error"])
     print(f"wrote {write_results('surface_pairs', rows)}")
 

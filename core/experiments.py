@@ -308,27 +308,30 @@ def fig15(data: Path, quick: bool) -> dict:
     from .pipeline import MatchOptions, match
     from .pointmap import farthest_point_sampling
 
-    variants = [("lbo", False), ("lbo", True), ("cmh", True), ("orthoprods", True)]
+    tuned = dict(k_init=40, orientation_weight=0.01)  # docs/matching.md; not the paper's defaults
+    variants = [("lbo", False, {}), ("lbo", True, {}), ("cmh", True, {}), ("orthoprods", True, {}),
+                ("lbo", False, tuned)]
     extra: dict = {}
     if quick:
-        variants, extra = [("lbo", True)], dict(n_eigen=60, k_final=40, preset="draft")
+        variants, extra = [("lbo", True, {})], dict(n_eigen=60, k_final=40, preset="draft")
     rows = []
     for pair in surface_pairs(data, quick):
         cache: dict = {}
         src, tgt, gt, covered = pair["source"], pair["target"], pair["gt"], pair["covered"]
         lm_t = covered[farthest_point_sampling(tgt.vertices[covered], 5)]
         sample = covered[:: max(1, len(covered) // 1500)]
-        for basis, use_lm in variants:
+        for basis, use_lm, settings in variants:
             for space in ("surface", "volume"):
-                opts = dict(space=space, basis=basis, transfer_volume=False, **extra)
+                opts = dict(space=space, basis=basis, transfer_volume=False, **extra, **settings)
                 if use_lm:
                     opts.update(correspondence="landmarks", landmarks=np.column_stack([gt[lm_t], lm_t]))
-                print(f"[fig15] {pair['name']} {space} {basis} {'5 landmarks' if use_lm else 'automatic'}",
-                      flush=True)
+                print(f"[fig15] {pair['name']} {space} {basis} {'5 landmarks' if use_lm else 'automatic'}"
+                      f"{' (tuned)' if settings else ''}", flush=True)
                 r = match(src, tgt, MatchOptions(**opts), cache=cache)
                 err = metrics.geodesic_error(r.surface_map[sample], gt[sample], src)
                 t, f = metrics.cumulative_error_curve(err)
                 row = {"pair": pair["name"], "basis": basis, "landmarks": 5 if use_lm else 0, "space": space,
+                       "settings": "k_init 40, orientation 0.01" if settings else "paper defaults",
                        "mean_geodesic_error": float(err.mean()), "auc": metrics.auc(err),
                        "seconds": r.diagnostics["total_seconds"]}
                 if pair["sym"] is not None:
@@ -433,7 +436,8 @@ def _plot_fig15(rows: list[dict], caption: str, path: Path, plt) -> None:
     for ax, pair in zip(axes[0], pairs):
         for r in (r for r in rows if r["pair"] == pair):
             style = "-" if r["space"] == "volume" else "--"
-            lm = "5 lm" if r["landmarks"] else "auto"
+            tuned = " tuned" if r.get("settings", "").startswith("k_init") else ""
+            lm = ("5 lm" if r["landmarks"] else "auto") + tuned
             ax.plot(r["curve_t"], r["curve_f"], style,
                     label=f"{r['space']} {r['basis']} {lm} (AUC {r['auc']:.3f})")
         ax.set_title(pair, fontsize=9)
@@ -543,7 +547,20 @@ def discussion(name: str, result: dict) -> list[str]:
             c, cov, f = (_mean(rows, k, variant=variant) for k in ("continuity", "coverage_%", "flips_%"))
             lines.append(f"| {variant} | {ref['continuity']} / {c:.2f} | {ref['coverage_%']} / {cov:.1f} | "
                          f"{ref['flips_%']} / {f:.1f} |")
-        lines += ["", "Our maps are automatic (no landmarks, no ground truth). The pairs here include "
+        su = [r for r in rows if "armadillo" in r["pair"]]
+        if su:
+            lines += ["", "On armadillo03, the one pair of Su et al.'s dataset in the shared data (paper / ours):", ""]
+            for r in su:
+                ref = PAPER_TABLE3.get(r["variant"], {})
+                lines.append(f"- {r['variant']}: continuity {ref.get('continuity')} / {r['continuity']:.2f}, "
+                             f"coverage {ref.get('coverage_%')} / {r['coverage_%']:.1f}%, flips "
+                             f"{ref.get('flips_%')} / {r['flips_%']:.2f}%")
+            lines += ["", "There our maps have fewer flips and a lower continuity ratio than the paper's "
+                      "averages, but a lower coverage. A nearest-neighbour map between meshes of similar "
+                      "resolution is many-to-one, and the paper does not say how it counts coverage."]
+        lines += ["", "On meshes with fewer vertices than `fast_samples` (5000), fast ZoomOut samples every "
+                  "vertex and equals full ZoomOut.",
+                  "", "Our maps are automatic (no landmarks, no ground truth). The pairs here include "
                   "strongly non-isometric expansion cones (prism -> ball, notch -> tetrahedron), which "
                   "intrinsic descriptors cannot match, and the left/right-symmetric cactus, where an "
                   "automatic map may flip. The paper's \"Dirichlet %\" has no stated normalisation, so "
@@ -555,11 +572,15 @@ def discussion(name: str, result: dict) -> list[str]:
         for pair in dict.fromkeys(r["pair"] for r in rows):
             for basis in dict.fromkeys(r["basis"] for r in rows):
                 for lm in (0, 5):
-                    v = _mean(rows, "auc", pair=pair, basis=basis, landmarks=lm, space="volume")
-                    s = _mean(rows, "auc", pair=pair, basis=basis, landmarks=lm, space="surface")
-                    if np.isfinite(v) and np.isfinite(s):
-                        lines.append(f"- {pair}, {basis}, {'5 landmarks' if lm else 'automatic'}: "
-                                     f"{v:.3f} / {s:.3f} ({'volume' if v > s else 'surface'} better)")
+                    for setting in dict.fromkeys(r.get("settings", "paper defaults") for r in rows):
+                        sel = dict(pair=pair, basis=basis, landmarks=lm)
+                        if any("settings" in r for r in rows):
+                            sel["settings"] = setting
+                        v = _mean(rows, "auc", space="volume", **sel)
+                        s = _mean(rows, "auc", space="surface", **sel)
+                        if np.isfinite(v) and np.isfinite(s):
+                            lines.append(f"- {pair}, {basis}, {'5 landmarks' if lm else 'automatic'}, {setting}: "
+                                         f"{v:.3f} / {s:.3f} ({'volume' if v > s else 'surface'} better)")
         lines += ["", "Why the volume loses on FAUST (measured, docs/matching.md): with an exact volumetric "
                   "map the boundary traces localise points about as well as the surface basis, but "
                   "ZoomOut in the volume does not refine a 20 x 20 map: the low volume eigenfunctions "

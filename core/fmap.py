@@ -107,6 +107,18 @@ def fmap_energy_terms(
     lap = lap / max(lap.sum(), 1e-300)
     O1 = [o[:k1, :k1] for o in (orientation1 or [])]
     O2 = [o[:k2, :k2] for o in (orientation2 or [])]
+    if O1 and O2:
+        # the raw operators scale with the descriptors' gradients (squared, and one more 1/length, on
+        # volumes); rescale each pair to the size of the descriptor-commutativity operators so that
+        # the orientation weight means the same on surfaces and volumes
+        target = np.mean([np.linalg.norm(p) + np.linalg.norm(q) for p, q in zip(P, Q)]) if P else 2.0
+        scaled1, scaled2 = [], []
+        for o1, o2 in zip(O1, O2):
+            size = np.linalg.norm(o1) + np.linalg.norm(o2)
+            factor = target / size if size > 0 else 0.0
+            scaled1.append(o1 * factor)
+            scaled2.append(o2 * factor)
+        O1, O2 = scaled1, scaled2
     return EnergyTerms(A, B, P, Q, lap, O1, O2)
 
 

@@ -74,7 +74,10 @@ class MatchOptions:
     weights : FmapEnergyWeights
         Energy weights (reference: 0.1 / 1 / 1e-3).
     orientation_weight : float
-        Weight of the orientation-preserving term (0 disables it).
+        Weight of the orientation-preserving term (0, the paper's energy, disables it). Its
+        operators are scaled to the descriptor-commutativity ones, so one weight fits surfaces and
+        volumes; 0.01 with ``k_init=40`` roughly halves the automatic FAUST error of both
+        pipelines (``docs/matching.md``), while with a 20 x 20 map it does not help.
     icp_iterations : int
         ICP refinement steps of the initial map (0: none).
     preset : str
@@ -462,7 +465,8 @@ def _orientation_ops(mesh: TriMesh | TetMesh, lbo: Basis, descr: np.ndarray, k: 
     grads = gradient_operator(mesh)
     phi = lbo.functions[:, :k]
     if isinstance(mesh, TetMesh):
-        return [orientation_operator(mesh, phi, descr[:, j], descr[:, (j + 1) % descr.shape[1]], grads)
+        half = max(1, descr.shape[1] // 2)  # pair far-apart descriptors: their gradients are not parallel
+        return [orientation_operator(mesh, phi, descr[:, j], descr[:, (j + half) % descr.shape[1]], grads)
                 for j in range(descr.shape[1])]
     return [orientation_operator(mesh, phi, descr[:, j], None, grads) for j in range(descr.shape[1])]
 

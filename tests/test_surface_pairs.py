@@ -75,3 +75,19 @@ def test_cat_to_lion_non_isometric(pairs):
     err_lm, _ = _errors(lm, pair)
     assert err_lm.mean() < 0.15
     assert set(lm.diagnostics["cache_hits"]) == {"tetrahedralize", "eigenbasis"}
+
+
+def test_orientation_term_fixes_the_automatic_faust_map(pairs):
+    """No landmarks, 40 x 40 initial map: measured 0.055 m without the term, 0.023 m with weight 0.01."""
+    if "FAUST" not in pairs:
+        pytest.skip("FAUST pair not found")
+    pair = pairs["FAUST"]
+    cache: dict = {}
+    errs = {}
+    for weight in (0.0, 0.01):
+        r = match(pair["source"], pair["target"],
+                  MatchOptions(space="surface", k_init=40, orientation_weight=weight, transfer_volume=False),
+                  cache=cache)
+        errs[weight] = metrics.euclidean_error(r.surface_map, pair["gt"], pair["source"].vertices).mean()
+    assert errs[0.01] < 0.035
+    assert errs[0.01] < 0.7 * errs[0.0]

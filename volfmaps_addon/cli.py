@@ -68,6 +68,8 @@ def _parser() -> argparse.ArgumentParser:
                        help="vertex-group prefix of landmark pairs (with --correspondence landmarks)")
         m.add_argument("--n-eigen", type=int, default=200, help="eigenfunctions per shape (default: 200)")
         m.add_argument("--k-init", type=int, default=20, help="initial functional-map size (default: 20)")
+        m.add_argument("--orientation-weight", type=float, default=0.0,
+                       help="weight of the orientation-preserving term (default: 0)")
         m.add_argument("--k-final", type=int, default=120, help="functional-map size after ZoomOut (default: 120)")
         m.add_argument("--zoomout", choices=["full", "fast"], default="full",
                        help="full-resolution ZoomOut or fast ZoomOut on samples (default: full)")
@@ -128,6 +130,7 @@ def main(argv: list[str] | None = None) -> int:
             settings.landmark_prefix = args.landmark_prefix
             settings.n_eigen = args.n_eigen
             settings.k_init = args.k_init
+            settings.orientation_weight = args.orientation_weight
             settings.k_final = args.k_final
             settings.zoomout = args.zoomout
             _run(bpy.ops.volfmaps.match)

@@ -37,6 +37,8 @@ class VIEW3D_PT_volfmaps(bpy.types.Panel):
         row.prop(settings, "n_eigen")
         row.prop(settings, "k_final")
         box.prop(settings, "k_init")
+        if settings.correspondence == "auto":
+            box.prop(settings, "orientation_weight")
         box.prop(settings, "correspondence")
         if settings.correspondence == "landmarks":
             box.prop(settings, "landmark_prefix")

@@ -5,7 +5,7 @@ from __future__ import annotations
 import json
 
 import bpy
-from bpy.props import BoolProperty, EnumProperty, IntProperty, PointerProperty, StringProperty
+from bpy.props import BoolProperty, EnumProperty, FloatProperty, IntProperty, PointerProperty, StringProperty
 
 from ..core import MatchOptions
 
@@ -74,6 +74,11 @@ class VolFMapsSettings(bpy.types.PropertyGroup):
     k_init: IntProperty(name="Initial map", default=20, min=2, max=200,
                         description="Size of the initial functional map (the paper: 20; 40 is better for "
                                     "volumes, see docs/matching.md)")
+    orientation_weight: FloatProperty(
+        name="Orientation term", default=0.0, min=0.0, max=10.0, precision=3,
+        description="Weight of the term that keeps maps from mirroring left and right (0: the paper's energy; "
+                    "0.01 with a 40 initial map helps automatic matching)",
+    )
     cache_directory: StringProperty(
         name="Keep tet meshes in", default="", subtype="DIR_PATH",
         description="Folder where tetrahedralisations and eigenbases are kept between sessions, so a match "
@@ -94,6 +99,7 @@ class VolFMapsSettings(bpy.types.PropertyGroup):
             basis=self.basis,
             n_eigen=self.n_eigen,
             k_init=min(self.k_init, self.k_final, self.n_eigen),
+            orientation_weight=self.orientation_weight,
             k_final=min(self.k_final, self.n_eigen),
             zoomout=self.zoomout,
             preset=self.preset,
