@@ -234,7 +234,7 @@ def table3(data: Path, quick: bool) -> dict:
                 rows.append({"pair": name, "variant": variant, "error": str(exc)})
                 continue
             gt = np.arange(b.n_vertices)
-            sample = np.arange(0, b.n_vertices, max(1, b.n_vertices // 2000))
+            sample = np.arange(0, b.n_vertices, max(1, b.n_vertices // 1000))  # Dijkstra from 1000 vertices
             rows.append({
                 "pair": name, "variant": variant,
                 "geodesic_error": float(metrics.geodesic_error(r.volume_map, gt, a, sample=sample).mean()),
