@@ -123,7 +123,8 @@ def fig9(data: Path, quick: bool) -> dict:
             rows.append({"pair": name, "kind": kind, "k": len(ea),
                          "relative_mean": float(rel.mean()), "relative_max": float(rel.max()),
                          "offset_mean": float(off.mean()), "curve_relative": rel.tolist()})
-    return {"rows": rows, "caption": f"Fig. 9: Weyl-compensated eigenvalue differences, first {k}"}
+    return {"rows": rows, "caption": f"Fig. 9: Weyl-compensated eigenvalue differences, first {k}",
+            "options": {"k": k, "scaling": "unit volume (tets) / unit area (boundary surfaces)", "mass": "lumped"}}
 
 
 def fig10(data: Path, quick: bool) -> dict:
@@ -136,7 +137,8 @@ def fig10(data: Path, quick: bool) -> dict:
             C = bb.functions.T @ (bb.mass @ ba.functions)  # identity correspondence
             rows.append({"pair": name, "kind": kind, "orthogonality": fmap_orthogonality(C),
                          "laplacian_commutativity": fmap_laplacian_commutativity(C, ba.evals, bb.evals)})
-    return {"rows": rows, "caption": f"Fig. 10: ground-truth map quality, {k} x {k}"}
+    return {"rows": rows, "caption": f"Fig. 10: ground-truth map quality, {k} x {k}",
+            "options": {"k": k, "map": "identity correspondence, C = Phi_B^T A_B Phi_A", "scaling": "unit"}}
 
 
 def fig11(data: Path, quick: bool) -> dict:
@@ -161,7 +163,8 @@ def fig11(data: Path, quick: bool) -> dict:
             out[f"{kind}_mean"] = float(err.mean())
             out[f"{kind}_std"] = float(err.std())
         rows.append(out)
-    return {"rows": rows, "caption": "Fig. 11: relative geodesic distortion of boundary point pairs"}
+    return {"rows": rows, "caption": "Fig. 11: relative geodesic distortion of boundary point pairs",
+            "options": {"source_points": n_src, "point_pairs": n_pairs, "seed": 0, "distance": "Dijkstra on edges"}}
 
 
 def fig12(data: Path, quick: bool) -> dict:
@@ -183,7 +186,8 @@ def fig12(data: Path, quick: bool) -> dict:
             first = boundary_trace_reconstruction_error(traces[:, :k], sb.functions[:, :min(10, k)], sb.mass)
             rows.append({"pair": name, "k": k, "mean": float(err.mean()), "min": float(err.min()),
                          "max": float(err.max()), "first10_mean": float(first.mean()), "errors": err.tolist()})
-    return {"rows": rows, "caption": "Fig. 12: boundary-trace reconstruction error per surface eigenfunction"}
+    return {"rows": rows, "caption": "Fig. 12: boundary-trace reconstruction error per surface eigenfunction",
+            "options": {"ks": list(ks), "projection": "surface-mass orthogonal", "scaling": "unit volume"}}
 
 
 def fig13(data: Path, quick: bool) -> dict:
@@ -211,7 +215,9 @@ def fig13(data: Path, quick: bool) -> dict:
                              "transfer_flips_%": metrics.flipped_tets(R, a),
                              "extrapolation_flips_%": metrics.flipped_tets(X, a),
                              "transfer_mean_error": float(np.linalg.norm(R.vertices - b.vertices, axis=1).mean())})
-    return {"rows": rows, "caption": "Fig. 13: flipped tets against basis size (ground-truth map)"}
+    return {"rows": rows, "caption": "Fig. 13: flipped tets against basis size (ground-truth map)",
+            "options": {"ks": list(ks), "scaling": "1 / sqrt(boundary area)", "map": "ground truth",
+                        "CMH": "k - 3 eigenfunctions + 3 coordinates"}}
 
 
 def table3(data: Path, quick: bool) -> dict:
@@ -243,7 +249,14 @@ def table3(data: Path, quick: bool) -> dict:
                 "dirichlet": metrics.dirichlet_energy(r.volume_map, a, b),
                 "flips_%": metrics.flipped_tets(r.transferred_volume, a),
             })
-    return {"rows": rows, "caption": "Table 3: automatic matching on same-connectivity volume pairs"}
+    return {"rows": rows, "caption": "Table 3: automatic matching on same-connectivity volume pairs",
+            "options": {v: _options_dict(MatchOptions(**o)) for v, o in variants.items()}}
+
+
+def _options_dict(options) -> dict:
+    from dataclasses import asdict
+
+    return {k: v for k, v in asdict(options).items() if k != "landmarks"}
 
 
 def surface_pairs(data: Path, quick: bool) -> list[dict]:
@@ -340,7 +353,10 @@ def fig15(data: Path, quick: bool) -> dict:
                 row.update(curve_t=t.tolist(), curve_f=f.tolist())
                 rows.append(row)
     return {"rows": rows,
-            "caption": "Fig. 15: cumulative geodesic error (/ sqrt(area)), surface vs volume pipeline"}
+            "caption": "Fig. 15: cumulative geodesic error (/ sqrt(area)), surface vs volume pipeline",
+            "options": {f"{b} {'5 landmarks' if lm else 'automatic'}{' tuned' if st else ''}":
+                        _options_dict(MatchOptions(basis=b, transfer_volume=False, **extra, **st))
+                        for b, lm, st in variants}}
 
 
 # ---------------------------------------------------------------------------------------------
@@ -609,8 +625,11 @@ def report(out: Path, quick: bool) -> Path:
         if "failed" in res:
             lines += [f"Not run: {res['failed']}", ""]
             continue
-        lines += [f"Wall time: {res.get('seconds')} s ({res.get('mode', 'full')} mode)", "",
-                  f"![{name}]({name}.png)", "", _table(res["rows"]), ""]
+        lines += [f"Wall time: {res.get('seconds')} s ({res.get('mode', 'full')} mode)", ""]
+        if res.get("options"):
+            lines += ["<details><summary>options</summary>", "", "```json",
+                      json.dumps(res["options"], indent=1, default=str), "```", "", "</details>", ""]
+        lines += [f"![{name}]({name}.png)", "", _table(res["rows"]), ""]
         lines += discussion(name, res) + [""]
     path = out / "REPORT.md"
     path.write_text("\n".join(lines))
