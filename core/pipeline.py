@@ -76,8 +76,9 @@ class MatchOptions:
     orientation_weight : float
         Weight of the orientation-preserving term (0, the paper's energy, disables it). Its
         operators are scaled to the descriptor-commutativity ones, so one weight fits surfaces and
-        volumes; 0.01 with ``k_init=40`` roughly halves the automatic FAUST error of both
-        pipelines (``docs/matching.md``), while with a 20 x 20 map it does not help.
+        volumes. 0.01 with ``k_init=40`` more than halves the surface pipeline's automatic FAUST
+        error; for the volume the gain depends on the tet mesh (``docs/matching.md``). With a
+        20 x 20 map it does not help.
     icp_iterations : int
         ICP refinement steps of the initial map (0: none).
     preset : str
