@@ -28,7 +28,9 @@ def case(prefix: str, space: str, landmarks: bool, k_init: int, reverse: bool, o
     from core.experiments import surface_pairs
     from core.pointmap import farthest_point_sampling
 
-    pair = next(p for p in surface_pairs(DATA, quick=False) if p["name"].startswith(prefix))
+    folder = {"FAUST ": "faust", "FAUST_r": "faust_r", "cat": "lion_cat"}.get(prefix)
+    only = (folder,) if folder else ("faust", "faust_r", "lion_cat")
+    pair = next(p for p in surface_pairs(DATA, quick=False, only=only) if p["name"].startswith(prefix))
     s, t, gt, covered = pair["source"], pair["target"], pair["gt"], pair["covered"]
     name = pair["name"]
     if reverse:  # only for identity ground truth (same connectivity)

@@ -250,16 +250,10 @@ def table3(data: Path, quick: bool) -> dict:
                 "flips_%": metrics.flipped_tets(r.transferred_volume, a),
             })
     return {"rows": rows, "caption": "Table 3: automatic matching on same-connectivity volume pairs",
-            "options": {v: _options_dict(MatchOptions(**o)) for v, o in variants.items()}}
+            "options": {v: MatchOptions(**o).to_dict() for v, o in variants.items()}}
 
 
-def _options_dict(options) -> dict:
-    from dataclasses import asdict
-
-    return {k: v for k, v in asdict(options).items() if k != "landmarks"}
-
-
-def surface_pairs(data: Path, quick: bool) -> list[dict]:
+def surface_pairs(data: Path, quick: bool, only: tuple[str, ...] = ("faust", "faust_r", "lion_cat")) -> list[dict]:
     """Surface pairs with ground truth under ``data/surface``: FAUST, FAUST_r, lion/cat.
 
     Each entry: ``name``, ``source``, ``target`` (TriMesh), ``gt`` (for each target vertex its true
@@ -267,12 +261,12 @@ def surface_pairs(data: Path, quick: bool) -> list[dict]:
     ``covered`` (target vertices with a known truth). Layouts read: a folder of same-connectivity
     registrations (``faust``: the first two files, or 090 -> 089 when present); a folder with
     ``corres/NAME.vts`` (and ``NAME.sym.vts``) template correspondences (``faust_r``); a folder
-    with ``SRC2TGT``-style map files (``lion_cat``: ``lion2cat``).
+    with ``SRC2TGT``-style map files (``lion_cat``: ``lion2cat``). ``only`` names the folders to read.
     """
     root = data / "surface"
     pairs: list[dict] = []
     faust = root / "faust"
-    if faust.is_dir():
+    if faust.is_dir() and "faust" in only:
         names = ["tr_reg_090.off", "tr_reg_089.off"]
         if not all((faust / n).is_file() for n in names):
             names = [p.name for p in sorted(faust.glob("*.off"))[:2]]
@@ -283,7 +277,7 @@ def surface_pairs(data: Path, quick: bool) -> list[dict]:
                 pairs.append(dict(name=f"FAUST {names[0][-7:-4]}->{names[1][-7:-4]}", source=s, target=t,
                                   gt=np.arange(n), sym=None, covered=np.arange(n)))
     faust_r = root / "faust_r"
-    if faust_r.is_dir() and not quick:
+    if faust_r.is_dir() and "faust_r" in only and not quick:
         names = ["tr_reg_080", "tr_reg_084"]
         if not all((faust_r / "corres" / f"{n}.vts").is_file() for n in names):
             names = [p.stem for p in sorted((faust_r / "corres").glob("*.vts")) if ".sym" not in p.name][:2]
@@ -301,7 +295,7 @@ def surface_pairs(data: Path, quick: bool) -> list[dict]:
             pairs.append(dict(name=f"FAUST_r {names[0][-3:]}->{names[1][-3:]}", source=s, target=t, gt=gt,
                               sym=sym, covered=np.unique(vb)))
     lion_cat = root / "lion_cat"
-    if (lion_cat / "lion2cat").is_file() and not quick:
+    if (lion_cat / "lion2cat").is_file() and "lion_cat" in only and not quick:
         cat, lion = read_mesh(lion_cat / "cat-00.off"), read_mesh(lion_cat / "lion-00.off")
         gt = np.loadtxt(lion_cat / "lion2cat", dtype=np.int64)
         pairs.append(dict(name="cat->lion", source=cat, target=lion, gt=gt, sym=None,
@@ -355,7 +349,7 @@ def fig15(data: Path, quick: bool) -> dict:
     return {"rows": rows,
             "caption": "Fig. 15: cumulative geodesic error (/ sqrt(area)), surface vs volume pipeline",
             "options": {f"{b} {'5 landmarks' if lm else 'automatic'}{' tuned' if st else ''}":
-                        _options_dict(MatchOptions(basis=b, transfer_volume=False, **extra, **st))
+                        MatchOptions(basis=b, transfer_volume=False, **extra, **st).to_dict()
                         for b, lm, st in variants}}
 
 

@@ -342,8 +342,7 @@ def fast_zoomout(
     sample_weights2 = np.asarray(sample_weights2, dtype=np.float64)
     if sample_weights2.shape != samples2.shape or (sample_weights2 < 0).any():
         raise VolFMapsError("sample_weights2 must be one non-negative weight per sample of shape 2")
-    candidates = np.arange(basis1.n_vertices) if samples1 is None else np.asarray(samples1, dtype=np.int64)
-    sub1 = basis1.functions[candidates]
+    sub1 = basis1.functions if samples1 is None else basis1.functions[np.asarray(samples1, dtype=np.int64)]
     sub2 = basis2.functions[samples2]
     weights = np.sqrt(sample_weights2)[:, None]
     C = np.array(C_12)

@@ -110,6 +110,10 @@ class MatchOptions:
     orthoprods_k: int = 40
     transfer_volume: bool = True
 
+    def to_dict(self) -> dict:
+        """Every option as JSON-ready values (landmarks as a list, weights as a dict)."""
+        return {f.name: _jsonable(getattr(self, f.name)) for f in fields(self)}
+
     def validated(self) -> MatchOptions:
         """Check every option; return a copy with ``landmarks`` as an (m, 2) int array."""
         choices = {
@@ -439,7 +443,7 @@ def match(
         fmap_laplacian_commutativity=fmap_laplacian_commutativity(
             C_lbo, lbos[0].evals[:k_lbo], lbos[1].evals[:k_lbo]
         ),
-        options={f.name: _jsonable(getattr(options, f.name)) for f in fields(options)},
+        options=options.to_dict(),
     )
     report(1.0, "match done")
     return MatchResult(
