@@ -1,6 +1,6 @@
 """Surface matching through the volume (Alg. 3) against the surface pipeline, on pairs with ground truth.
 
-Pairs (``core.experiments.surface_pairs``): FAUST 090 -> 089 (identity), FAUST_r 080 -> 084 (.vts
+Pairs (``core.experiments.surface_pairs``): FAUST 089 -> 090 (identity), FAUST_r 080 -> 084 (.vts
 template correspondence, with the left/right mirrored .sym.vts to detect symmetric flips), TOSCA
 cat -> lion (pyFM's approximate lion2cat). For each: surface LBO vs volume LBO, automatic and with
 5 landmarks (farthest points on the target and their true images). Reports the mean geodesic error

@@ -259,7 +259,7 @@ def surface_pairs(data: Path, quick: bool, only: tuple[str, ...] = ("faust", "fa
     Each entry: ``name``, ``source``, ``target`` (TriMesh), ``gt`` (for each target vertex its true
     source vertex, -1 where unknown), ``sym`` (the left/right mirrored truth or None) and
     ``covered`` (target vertices with a known truth). Layouts read: a folder of same-connectivity
-    registrations (``faust``: the first two files, or 090 -> 089 when present); a folder with
+    registrations (``faust``: the first two files, or 089 -> 090 when present); a folder with
     ``corres/NAME.vts`` (and ``NAME.sym.vts``) template correspondences (``faust_r``); a folder
     with ``SRC2TGT``-style map files (``lion_cat``: ``lion2cat``). ``only`` names the folders to read.
     """
@@ -267,7 +267,7 @@ def surface_pairs(data: Path, quick: bool, only: tuple[str, ...] = ("faust", "fa
     pairs: list[dict] = []
     faust = root / "faust"
     if faust.is_dir() and "faust" in only:
-        names = ["tr_reg_090.off", "tr_reg_089.off"]
+        names = ["tr_reg_089.off", "tr_reg_090.off"]  # the direction of the issue and the reference run
         if not all((faust / n).is_file() for n in names):
             names = [p.name for p in sorted(faust.glob("*.off"))[:2]]
         if len(names) == 2:

@@ -83,6 +83,10 @@ class MatchOptions:
         ICP refinement steps of the initial map (0: none).
     preset : str
         fTetWild preset for surfaces (see :data:`core.PRESETS`).
+    edge_length_fac : float or None
+        Overrides the preset's target tet edge length, relative to the bounding-box diagonal
+        (balanced: 0.03). None keeps the preset's. Finer tets cost time and helped FAUST only a
+        little (``docs/matching.md``).
     mass : {"lumped", "consistent"}
     orthoprods_k : int
         Eigenfunctions Orthoprods multiplies (40).
@@ -106,6 +110,7 @@ class MatchOptions:
     orientation_weight: float = 0.0
     icp_iterations: int = 0
     preset: str = "balanced"
+    edge_length_fac: float | None = None
     mass: str = "lumped"
     orthoprods_k: int = 40
     transfer_volume: bool = True
@@ -128,6 +133,13 @@ class MatchOptions:
                 raise VolFMapsError(f"options.{name} must be one of {allowed}, got {getattr(self, name)!r}")
         if self.preset not in PRESETS:
             raise VolFMapsError(f"options.preset must be one of {sorted(PRESETS)}, got {self.preset!r}")
+        if self.edge_length_fac is not None and not (
+            isinstance(self.edge_length_fac, (int, float)) and 0.0 < self.edge_length_fac < 1.0
+        ):
+            raise VolFMapsError(
+                f"options.edge_length_fac must be in (0, 1) (a fraction of the bounding-box diagonal), "
+                f"got {self.edge_length_fac}"
+            )
         for name in ("n_eigen", "k_init", "k_final", "zoomout_step", "fast_samples", "n_descriptors",
                      "descriptor_subsample", "orthoprods_k"):
             if int(getattr(self, name)) < 1:
@@ -292,8 +304,10 @@ def match(
             tets, embeddings = [], []
             for i, s in enumerate(surfaces):
                 sub = report.sub(0.15 * i, 0.15 * (i + 1))
-                t, e = _cached(cache, ("tetrahedralize", mesh_digest(s), options.preset), hits,
-                               lambda s=s, sub=sub: tetrahedralize(s, options.preset, progress=sub))
+                override = {} if options.edge_length_fac is None else {"edge_length_fac": options.edge_length_fac}
+                key = ("tetrahedralize", mesh_digest(s), options.preset, *override.values())
+                t, e = _cached(cache, key, hits,
+                               lambda s=s, sub=sub, o=override: tetrahedralize(s, options.preset, progress=sub, **o))
                 tets.append(t)
                 embeddings.append(e)
         else:

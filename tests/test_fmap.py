@@ -195,6 +195,8 @@ def test_match_on_surfaces_through_tetrahedralisation():
         (dict(correspondence="landmarks", landmarks=[[0, 1, 2]]), r"\(m, 2\)"),
         (dict(correspondence="landmarks", landmarks=[[0, 10**6]]), "landmark column 1"),
         (dict(preset="ultra"), "preset"),
+        (dict(edge_length_fac=0.0), "edge_length_fac"),
+        (dict(edge_length_fac="fine"), "edge_length_fac"),
     ],
 )
 def test_bad_options_are_rejected(bar_pair, opts, match_text):
@@ -286,6 +288,20 @@ def test_disk_cache_makes_surface_matches_repeatable(tmp_path):
     assert np.array_equal(first.surface_map, again.surface_map)
     assert np.array_equal(first.source_tets.tets, again.source_tets.tets)
     assert len(DiskCache(tmp_path / "cache")) == 4
+
+
+def test_edge_length_override_refines_the_tet_mesh_and_keys_the_cache():
+    src = icosphere(2)
+    tgt = type(src)(src.vertices * [1.2, 1.0, 0.9], src.faces)
+    cache: dict = {}
+    sizes = {}
+    for fac in (None, 0.025):
+        opts = MatchOptions(correspondence="identity", n_eigen=20, k_init=10, k_final=15, preset="draft",
+                            edge_length_fac=fac, transfer_volume=False)
+        r = match(src, tgt, opts, cache=cache)
+        sizes[fac] = r.diagnostics["sizes"]["source_tet_vertices"]
+        assert "tetrahedralize" not in r.diagnostics["cache_hits"]  # a new resolution is a new entry
+    assert sizes[0.025] > 2 * sizes[None]  # draft's edge length is 0.05 of the diagonal
 
 
 def test_deform_with_surface_reproduces_an_affine_map_exactly():

@@ -38,7 +38,7 @@ def _errors(result, pair):
 
 @pytest.mark.parametrize("space, limit", [("volume", 0.07), ("surface", 0.03)])
 def test_faust_with_landmarks(pairs, space, limit):
-    """Measured 0.035 m (volume) and 0.019 m (surface) with a 40 x 40 initial map."""
+    """089 -> 090, 40 x 40 initial map: measured 0.042 m (volume) and 0.020 m (surface)."""
     if "FAUST" not in pairs:
         pytest.skip("FAUST pair not found")
     pair = pairs["FAUST"]
@@ -47,6 +47,20 @@ def test_faust_with_landmarks(pairs, space, limit):
     r = match(pair["source"], pair["target"], opts)
     err = metrics.euclidean_error(r.surface_map, pair["gt"], pair["source"].vertices).mean()
     assert err < limit
+
+
+def test_surface_pipeline_with_paper_defaults_matches_the_reference_solver_on_faust(pairs):
+    """089 -> 090, 5 landmarks, 20 x 20 map + ZoomOut to 120: measured 0.0169 m; the reference
+    solver's 60 x 60 map with 5 ICP steps gets 0.0159 m. The surface pipeline has no fTetWild in it,
+    so it is deterministic and the bound can be tight (within 10% of the reference)."""
+    if "FAUST" not in pairs:
+        pytest.skip("FAUST pair not found")
+    pair = pairs["FAUST"]
+    assert pair["name"] == "FAUST 089->090"
+    opts = MatchOptions(space="surface", correspondence="landmarks", landmarks=_landmarks(pair))
+    r = match(pair["source"], pair["target"], opts)
+    err = metrics.euclidean_error(r.surface_map, pair["gt"], pair["source"].vertices).mean()
+    assert err < 1.1 * 0.0159
 
 
 def test_faust_r_automatic_volume_map_is_not_a_symmetric_flip(pairs):
@@ -78,7 +92,7 @@ def test_cat_to_lion_non_isometric(pairs):
 
 
 def test_orientation_term_fixes_the_automatic_faust_map(pairs):
-    """No landmarks, 40 x 40 initial map: measured 0.055 m without the term, 0.023 m with weight 0.01."""
+    """089 -> 090, no landmarks, 40 x 40 initial map: measured 0.062 m without the term, 0.020 m with 0.01."""
     if "FAUST" not in pairs:
         pytest.skip("FAUST pair not found")
     pair = pairs["FAUST"]
