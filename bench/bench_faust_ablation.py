@@ -13,7 +13,8 @@ its AUC, and writes ``bench/results/faust_ablation.json``.
 
 ``--holes N`` damages the target first: every face within 2 cm of N random vertices (seed 0) is
 deleted and only the largest remaining piece kept, as in a scan with holes. fTetWild closes the
-holes; the surface LBO gets free boundaries there. Only the first two variants run then.
+holes; the surface LBO gets free boundaries there. Only the paper-default, k_init 40 and
+orientation rows run then.
 """
 
 from __future__ import annotations
@@ -75,7 +76,7 @@ def main() -> None:
     if args.holes:
         target, truth = punch_holes(target, args.holes, 0.02)
         pair += f", {args.holes} holes in the target"
-        variants = VARIANTS[:2]
+        variants = VARIANTS[:4] + [VARIANTS[6]]
     n = target.n_vertices
     lm_t = farthest_point_sampling(target.vertices, 5)
     landmarks = np.column_stack([truth[lm_t], lm_t])

@@ -36,7 +36,7 @@ from .spectral_metrics import fmap_laplacian_commutativity, fmap_orthogonality
 from .tetrahedralize import PRESETS, SurfaceEmbedding, embed_surface, tetrahedralize
 from .transfer import connectivity_transfer, coordinate_extrapolation, weighted_lstsq
 
-__all__ = ["MatchOptions", "MatchResult", "match", "mesh_digest"]
+__all__ = ["MatchOptions", "MatchResult", "match", "mesh_digest", "tetrahedralize_key"]
 
 
 @dataclass(frozen=True)
@@ -58,8 +58,8 @@ class MatchOptions:
     n_eigen : int
         Eigenpairs computed per shape (descriptors are built on them): 200.
     k_init : int
-        Size of the initial map: 20 (the paper). 40 is better on FAUST for both pipelines,
-        and much better for volumes (``docs/matching.md``).
+        Size of the initial map: 20 (the paper). 40 is much better for volumes on FAUST; for
+        the surface pipeline it depends on the pair (``docs/matching.md``).
     k_final : int
         Size after ZoomOut: 120.
     zoomout_step : int
@@ -235,6 +235,12 @@ def mesh_digest(mesh: TriMesh | TetMesh) -> str:
     return h.hexdigest()
 
 
+def tetrahedralize_key(mesh: TriMesh, preset: str, edge_length_fac: float | None = None) -> tuple:
+    """The cache key :func:`match` stores a tetrahedralisation under (shared with the add-on)."""
+    key = ("tetrahedralize", mesh_digest(mesh), preset)
+    return key if edge_length_fac is None else (*key, float(edge_length_fac))
+
+
 def _cached(cache: dict | None, key: tuple, hits: list, compute):
     if cache is None:
         return compute()
@@ -305,7 +311,7 @@ def match(
             for i, s in enumerate(surfaces):
                 sub = report.sub(0.15 * i, 0.15 * (i + 1))
                 override = {} if options.edge_length_fac is None else {"edge_length_fac": options.edge_length_fac}
-                key = ("tetrahedralize", mesh_digest(s), options.preset, *override.values())
+                key = tetrahedralize_key(s, options.preset, options.edge_length_fac)
                 t, e = _cached(cache, key, hits,
                                lambda s=s, sub=sub, o=override: tetrahedralize(s, options.preset, progress=sub, **o))
                 tets.append(t)

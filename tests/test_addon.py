@@ -95,6 +95,22 @@ def test_tetrahedralize_writes_a_tet_object_and_points_and_keeps_the_input(scene
     assert report["tetrahedralize"]["Ball"]["tets"] == tets.n_tets
 
 
+def test_edge_length_refines_the_tets_and_match_reuses_them(scene, ext):
+    src, tgt = pair(scene)
+    counts = {}
+    for fac in (0.0, 0.025):
+        scene.volfmaps.edge_length = fac
+        for o in scene.objects:
+            o.select_set(o is src)
+        bpy.context.view_layer.objects.active = src
+        assert bpy.ops.volfmaps.tetrahedralize(interior_points=False) == {"FINISHED"}
+        counts[fac] = json.loads(scene.volfmaps.last_report)["tetrahedralize"]["Src"]["tet_vertices"]
+    assert counts[0.025] > 2 * counts[0.0]  # the draft preset's edge length is 0.05
+    assert scene.volfmaps.match_options().edge_length_fac == pytest.approx(0.025)
+    assert bpy.ops.volfmaps.match() == {"FINISHED"}
+    assert "tetrahedralize" in json.loads(scene.volfmaps.last_report)["cache_hits"]
+
+
 def test_match_is_cached_and_leaves_meshes_unchanged(scene, ext):
     src, tgt = pair(scene)
     bridge = __import__(f"{ext.__name__}.volfmaps_addon.bridge", fromlist=["x"])

@@ -49,6 +49,9 @@ def _parser() -> argparse.ArgumentParser:
         sp.add_argument("--report", "-r", help="write a JSON report to this file")
         sp.add_argument("--preset", choices=["draft", "balanced", "fine"], default="balanced",
                         help="tetrahedralisation resolution (default: balanced)")
+        sp.add_argument("--edge-length", type=float, default=0.0,
+                        help="tet edge length as a fraction of the bounding-box diagonal, overriding "
+                             "--preset (default: 0, the preset's)")
         sp.add_argument("--keep-scene", action="store_true",
                         help="add to the current scene instead of starting from an empty one")
         sp.add_argument("--cache-dir", default="",
@@ -117,6 +120,7 @@ def main(argv: list[str] | None = None) -> int:
         if args.command == "tetrahedralize":
             obj = load_object(args.mesh)
             settings.preset = args.preset
+            settings.edge_length = args.edge_length
             for o in scene.objects:
                 o.select_set(o is obj)
             bpy.context.view_layer.objects.active = obj
@@ -125,6 +129,7 @@ def main(argv: list[str] | None = None) -> int:
             source, target = load_object(args.source), load_object(args.target)
             settings.source, settings.target = source, target
             settings.preset = args.preset
+            settings.edge_length = args.edge_length
             settings.basis = args.basis
             settings.correspondence = args.correspondence
             settings.landmark_prefix = args.landmark_prefix

@@ -10,7 +10,7 @@ import numpy as np
 from bpy.props import BoolProperty, EnumProperty, StringProperty
 
 from ..core import match, tetrahedralize
-from ..core.pipeline import mesh_digest
+from ..core.pipeline import mesh_digest, tetrahedralize_key
 from ..core.transfer import weighted_lstsq
 from . import state
 from .bridge import (
@@ -111,6 +111,7 @@ class VOLFMAPS_OT_tetrahedralize(AsyncOperatorMixin, bpy.types.Operator):
         return {"names": [o.name for o in objs],
                 "meshes": [object_to_trimesh(o, "selected mesh") for o in objs],
                 "preset": context.scene.volfmaps.preset,
+                "edge_length_fac": context.scene.volfmaps.edge_length_fac(),
                 "cache_dir": context.scene.volfmaps.cache_path()}
 
     def compute(self, payload, progress=None, cancel=None):
@@ -118,12 +119,14 @@ class VOLFMAPS_OT_tetrahedralize(AsyncOperatorMixin, bpy.types.Operator):
         n = len(payload["meshes"])
         cache = state.core_cache(payload["cache_dir"])
         for i, mesh in enumerate(payload["meshes"]):
-            key = ("tetrahedralize", mesh_digest(mesh), payload["preset"])
+            fac = payload["edge_length_fac"]
+            key = tetrahedralize_key(mesh, payload["preset"], fac)
             if key not in cache:
                 def sub(f, msg, i=i):
                     if progress is not None:
                         progress((i + f) / n, msg)
-                cache[key] = tetrahedralize(mesh, payload["preset"], progress=sub, cancel=cancel)
+                override = {} if fac is None else {"edge_length_fac": fac}
+                cache[key] = tetrahedralize(mesh, payload["preset"], progress=sub, cancel=cancel, **override)
             out.append(cache[key])
         return out
 

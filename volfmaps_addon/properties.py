@@ -36,6 +36,11 @@ class VolFMapsSettings(bpy.types.PropertyGroup):
         default="balanced",
         description="fTetWild tetrahedralisation preset",
     )
+    edge_length: FloatProperty(
+        name="Edge length", default=0.0, min=0.0, max=0.5, precision=3, step=0.1,
+        description="Target tet edge length as a fraction of the bounding-box diagonal, overriding the "
+                    "resolution preset (0: the preset's; balanced is 0.03). Smaller is finer and slower",
+    )
     basis: EnumProperty(
         name="Basis",
         items=[
@@ -103,7 +108,12 @@ class VolFMapsSettings(bpy.types.PropertyGroup):
             k_final=min(self.k_final, self.n_eigen),
             zoomout=self.zoomout,
             preset=self.preset,
+            edge_length_fac=self.edge_length_fac(),
         )
+
+    def edge_length_fac(self) -> float | None:
+        """The fTetWild edge-length override (None: the preset's)."""
+        return round(self.edge_length, 6) if self.edge_length > 0 else None
 
     def cache_path(self) -> str:
         """Absolute path of ``cache_directory`` ('' when unset)."""
