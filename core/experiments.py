@@ -595,7 +595,9 @@ def discussion(name: str, result: dict) -> list[str]:
                   "map the boundary traces localise points about as well as the surface basis, but "
                   "ZoomOut in the volume does not refine a 20 x 20 map: the low volume eigenfunctions "
                   "are nearly constant across the torso and limbs, so the front and the back are confused "
-                  "and stay confused. A 40 x 40 initial map halves the volume's error."]
+                  "and stay confused. A 40 x 40 initial map halves the volume's error; finer tets and ZoomOut "
+                  "to 200 bring FAUST 089 -> 090 with landmarks to 0.030 m, still 1.8x the surface's "
+                  "0.017 m (bench/bench_faust_ablation.py)."]
         return lines
     return []
 
