@@ -33,7 +33,7 @@ from .operators import laplacian
 from .pointmap import farthest_point_sampling, fmap_to_pointmap, pointmap_to_fmap, sample_cell_masses
 from .progress import CancelFlag, ProgressCallback, Reporter
 from .spectral_metrics import fmap_laplacian_commutativity, fmap_orthogonality
-from .tetrahedralize import PRESETS, SurfaceEmbedding, embed_surface, tetrahedralize
+from .tetrahedralize import PRESETS, SurfaceEmbedding, check_edge_length_fac, embed_surface, tetrahedralize
 from .transfer import connectivity_transfer, coordinate_extrapolation, weighted_lstsq
 
 __all__ = ["MatchOptions", "MatchResult", "match", "mesh_digest", "tetrahedralize_key"]
@@ -133,13 +133,11 @@ class MatchOptions:
                 raise VolFMapsError(f"options.{name} must be one of {allowed}, got {getattr(self, name)!r}")
         if self.preset not in PRESETS:
             raise VolFMapsError(f"options.preset must be one of {sorted(PRESETS)}, got {self.preset!r}")
-        if self.edge_length_fac is not None and not (
-            isinstance(self.edge_length_fac, (int, float)) and 0.0 < self.edge_length_fac < 1.0
-        ):
-            raise VolFMapsError(
-                f"options.edge_length_fac must be in (0, 1) (a fraction of the bounding-box diagonal), "
-                f"got {self.edge_length_fac}"
-            )
+        if self.edge_length_fac is not None:
+            try:
+                check_edge_length_fac(self.edge_length_fac)
+            except VolFMapsError as exc:
+                raise VolFMapsError(f"options.{exc}") from None
         for name in ("n_eigen", "k_init", "k_final", "zoomout_step", "fast_samples", "n_descriptors",
                      "descriptor_subsample", "orthoprods_k"):
             if int(getattr(self, name)) < 1:

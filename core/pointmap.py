@@ -23,9 +23,10 @@ __all__ = [
     "sample_cell_masses",
 ]
 
-#: Up to this dimension a kd-tree is used; above it exact brute force by BLAS in chunks
-#: (kd-trees degrade to brute force in 20-200 dimensions and are slower than a matrix product).
-KDTREE_MAX_DIM = 12
+#: Up to this dimension a kd-tree is used; above it exact brute force by BLAS in chunks.
+#: kd-trees degrade in 20-200 dimensions: on 36k-vertex spectral embeddings at 16 dimensions
+#: scipy's takes 17 s on 2 threads, the BLAS search 3.3 s (``bench/bench_nearest_neighbors.py``).
+KDTREE_MAX_DIM = 8
 
 
 def nearest_neighbors(
@@ -49,7 +50,7 @@ def nearest_neighbors(
     if queries.shape[1] != points.shape[1]:
         raise VolFMapsError(f"dimension mismatch: queries {queries.shape}, points {points.shape}")
     if queries.shape[1] <= KDTREE_MAX_DIM:
-        return cKDTree(points).query(queries)[1].astype(np.int64)
+        return cKDTree(points).query(queries, workers=-1)[1].astype(np.int64)
     # large searches run the products in float32 (twice the BLAS speed; distances of unit-scale
     # spectral embeddings stay resolved to ~1e-7, far below the gaps that decide a match)
     dtype = np.float32 if len(queries) * len(points) > 200_000_000 else np.float64
@@ -62,8 +63,11 @@ def nearest_neighbors(
         if report is not None:
             report.check()
         q = queries[start : start + chunk]
-        # |q - p|^2 = |q|^2 - 2 q.p + |p|^2; |q|^2 does not change the argmin
-        out[start : start + chunk] = np.argmin(sq[None, :] - 2.0 * (q @ points.T), axis=1)
+        # |q - p|^2 = |q|^2 - 2 q.p + |p|^2; |q|^2 does not change the argmin (in place: one block)
+        block = q @ points.T
+        block *= -2.0
+        block += sq
+        out[start : start + chunk] = np.argmin(block, axis=1)
     return out
 
 

@@ -33,6 +33,8 @@ __all__ = [
     "closest_points_on_triangles",
     "locate_on_surface",
     "tet_quality",
+    "check_edge_length_fac",
+    "MIN_EDGE_LENGTH_FAC",
 ]
 
 #: fTetWild parameter presets. ``edge_length_fac`` is relative to the bounding-box diagonal,
@@ -48,6 +50,23 @@ _FTETWILD_KEYS = {
     "coarsen", "num_threads", "num_opt_iter", "disable_filtering",
 }
 _LOCK = threading.Lock()
+
+#: The finest tet edge length accepted, relative to the bounding-box diagonal. The tet count grows
+#: as its inverse cube (FAUST: 2.6k tet vertices at 0.03, 10k at 0.012), and fTetWild cannot be
+#: interrupted, so a smaller value would freeze the caller for a long time.
+MIN_EDGE_LENGTH_FAC = 0.005
+
+
+def check_edge_length_fac(value) -> None:
+    """Raise a clear error unless ``value`` is a usable fTetWild ``edge_length_fac``."""
+    if isinstance(value, bool) or not isinstance(value, (int, float)) or not (
+        MIN_EDGE_LENGTH_FAC <= value < 1.0
+    ):
+        raise TetrahedralizationError(
+            f"edge_length_fac must be a number in [{MIN_EDGE_LENGTH_FAC}, 1) (a fraction of the "
+            f"bounding-box diagonal; balanced uses 0.03, fine 0.02), got {value!r}. Smaller values "
+            "make hundreds of thousands of tets, and fTetWild cannot be interrupted"
+        )
 
 
 def _import_pytetwild():
@@ -335,6 +354,7 @@ def tetrahedralize(
             f"unknown fTetWild options {sorted(unknown)}; known: {sorted(_FTETWILD_KEYS)}"
         )
     options = {**PRESETS[preset], **ftetwild_options}
+    check_edge_length_fac(options["edge_length_fac"])
     report(0.0, "preparing the surface")
     clean = surface.remove_degenerate()
     extent = np.ptp(clean.vertices, axis=0)

@@ -196,6 +196,7 @@ def test_match_on_surfaces_through_tetrahedralisation():
         (dict(correspondence="landmarks", landmarks=[[0, 10**6]]), "landmark column 1"),
         (dict(preset="ultra"), "preset"),
         (dict(edge_length_fac=0.0), "edge_length_fac"),
+        (dict(edge_length_fac=0.001), "cannot be interrupted"),
         (dict(edge_length_fac="fine"), "edge_length_fac"),
     ],
 )

@@ -79,6 +79,8 @@ def test_bad_input_and_options():
         tetrahedralize(icosphere(1), "ultra")
     with pytest.raises(TetrahedralizationError, match="unknown fTetWild options"):
         tetrahedralize(icosphere(1), edge_len=0.1)
+    with pytest.raises(TetrahedralizationError, match="cannot be interrupted"):
+        tetrahedralize(icosphere(1), edge_length_fac=0.001)  # would freeze the caller for minutes
 
 
 def test_scratch_file_not_left_in_cwd(tmp_path, monkeypatch):

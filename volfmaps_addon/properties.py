@@ -39,7 +39,8 @@ class VolFMapsSettings(bpy.types.PropertyGroup):
     edge_length: FloatProperty(
         name="Edge length", default=0.0, min=0.0, max=0.5, precision=3, step=0.1,
         description="Target tet edge length as a fraction of the bounding-box diagonal, overriding the "
-                    "resolution preset (0: the preset's; balanced is 0.03). Smaller is finer and slower",
+                    "resolution preset (0: the preset's; balanced is 0.03; at least 0.005). Smaller is "
+                    "finer and slower",
     )
     basis: EnumProperty(
         name="Basis",
