@@ -261,7 +261,8 @@ def surface_pairs(data: Path, quick: bool, only: tuple[str, ...] = ("faust", "fa
     ``covered`` (target vertices with a known truth). Layouts read: a folder of same-connectivity
     registrations (``faust``: the first two files, or 089 -> 090 when present); a folder with
     ``corres/NAME.vts`` (and ``NAME.sym.vts``) template correspondences (``faust_r``); a folder
-    with ``SRC2TGT``-style map files (``lion_cat``: ``lion2cat``). ``only`` names the folders to read.
+    with ``SRC2TGT``-style map files (``lion_cat``: ``lion2cat``). ``only`` names the folders to read;
+    ``quick`` keeps only the first pair found.
     """
     root = data / "surface"
     pairs: list[dict] = []
@@ -277,7 +278,7 @@ def surface_pairs(data: Path, quick: bool, only: tuple[str, ...] = ("faust", "fa
                 pairs.append(dict(name=f"FAUST {names[0][-7:-4]}->{names[1][-7:-4]}", source=s, target=t,
                                   gt=np.arange(n), sym=None, covered=np.arange(n)))
     faust_r = root / "faust_r"
-    if faust_r.is_dir() and "faust_r" in only and not quick:
+    if faust_r.is_dir() and "faust_r" in only:
         names = ["tr_reg_080", "tr_reg_084"]
         if not all((faust_r / "corres" / f"{n}.vts").is_file() for n in names):
             names = [p.stem for p in sorted((faust_r / "corres").glob("*.vts")) if ".sym" not in p.name][:2]
@@ -295,14 +296,14 @@ def surface_pairs(data: Path, quick: bool, only: tuple[str, ...] = ("faust", "fa
             pairs.append(dict(name=f"FAUST_r {names[0][-3:]}->{names[1][-3:]}", source=s, target=t, gt=gt,
                               sym=sym, covered=np.unique(vb)))
     lion_cat = root / "lion_cat"
-    if (lion_cat / "lion2cat").is_file() and "lion_cat" in only and not quick:
+    if (lion_cat / "lion2cat").is_file() and "lion_cat" in only:
         cat, lion = read_mesh(lion_cat / "cat-00.off"), read_mesh(lion_cat / "lion-00.off")
         gt = np.loadtxt(lion_cat / "lion2cat", dtype=np.int64)
         pairs.append(dict(name="cat->lion", source=cat, target=lion, gt=gt, sym=None,
                           covered=np.arange(lion.n_vertices)))
     if not pairs:
         raise VolFMapsError(f"no surface pairs with ground truth found under {root}")
-    return pairs
+    return pairs[:1] if quick else pairs  # quick: the first layout found (FAUST when present)
 
 
 def fig15(data: Path, quick: bool) -> dict:

@@ -90,3 +90,13 @@ def test_volumetric_pipeline_beats_surface_in_auc_on_faust():
     rows = E.fig15(DATA, quick=True)["rows"]
     auc = {r["space"]: r["auc"] for r in rows}
     assert auc["volume"] > auc["surface"]
+
+
+def test_a_user_folder_without_faust_still_runs_quick(tmp_path):
+    """Quick mode takes the first pair found, so a folder holding only FAUST_r-style pairs works."""
+    faust_r = data_file("surface/faust_r/tr_reg_080.off").parent
+    (tmp_path / "surface").mkdir()
+    (tmp_path / "surface" / "faust_r").symlink_to(faust_r, target_is_directory=True)
+    pairs = E.surface_pairs(tmp_path, quick=True)
+    assert [p["name"] for p in pairs] == ["FAUST_r 080->084"]
+    assert len(E.surface_pairs(DATA, quick=True)) == 1
