@@ -45,6 +45,7 @@ VARIANTS: list[tuple[str, tuple[str, ...], bool, dict]] = [
     ("CMH, k_init 40", ("surface", "volume"), True, {"k_init": 40, "basis": "cmh"}),
     ("k_init 40, k_final 200", ("volume",), True, {"k_init": 40, "k_final": 200}),
 ]
+HOLES_VARIANTS = ("paper defaults", "k_init 40", "k_init 40, orientation 0.01")
 FINE = [  # finer tets: about 11-13k tet vertices instead of 2.4k
     ("tets edge_length_fac 0.012", ("volume",), True, {"edge_length_fac": 0.012}),
     ("tets edge_length_fac 0.012, k_init 40", ("volume",), True, {"edge_length_fac": 0.012, "k_init": 40}),
@@ -76,7 +77,7 @@ def main() -> None:
     if args.holes:
         target, truth = punch_holes(target, args.holes, 0.02)
         pair += f", {args.holes} holes in the target"
-        variants = VARIANTS[:4] + [VARIANTS[6]]
+        variants = [v for v in VARIANTS if v[0] in HOLES_VARIANTS]
     n = target.n_vertices
     lm_t = farthest_point_sampling(target.vertices, 5)
     landmarks = np.column_stack([truth[lm_t], lm_t])

@@ -266,44 +266,57 @@ def surface_pairs(data: Path, quick: bool, only: tuple[str, ...] = ("faust", "fa
     """
     root = data / "surface"
     pairs: list[dict] = []
-    faust = root / "faust"
-    if faust.is_dir() and "faust" in only:
-        names = ["tr_reg_089.off", "tr_reg_090.off"]  # the direction of the issue and the reference run
-        if not all((faust / n).is_file() for n in names):
-            names = [p.name for p in sorted(faust.glob("*.off"))[:2]]
-        if len(names) == 2:
-            s, t = read_mesh(faust / names[0]), read_mesh(faust / names[1])
-            if s.n_vertices == t.n_vertices:
-                n = t.n_vertices
-                pairs.append(dict(name=f"FAUST {names[0][-7:-4]}->{names[1][-7:-4]}", source=s, target=t,
-                                  gt=np.arange(n), sym=None, covered=np.arange(n)))
-    faust_r = root / "faust_r"
-    if faust_r.is_dir() and "faust_r" in only:
-        names = ["tr_reg_080", "tr_reg_084"]
-        if not all((faust_r / "corres" / f"{n}.vts").is_file() for n in names):
-            names = [p.stem for p in sorted((faust_r / "corres").glob("*.vts")) if ".sym" not in p.name][:2]
-        if len(names) == 2:
-            s, t = read_mesh(faust_r / f"{names[0]}.off"), read_mesh(faust_r / f"{names[1]}.off")
-            va = np.loadtxt(faust_r / "corres" / f"{names[0]}.vts", dtype=np.int64) - 1
-            vb = np.loadtxt(faust_r / "corres" / f"{names[1]}.vts", dtype=np.int64) - 1
-            gt = np.full(t.n_vertices, -1)
-            gt[vb] = va
-            sym = None
-            sym_file = faust_r / "corres" / f"{names[0]}.sym.vts"
-            if sym_file.is_file():
-                sym = np.full(t.n_vertices, -1)
-                sym[vb] = np.loadtxt(sym_file, dtype=np.int64) - 1
-            pairs.append(dict(name=f"FAUST_r {names[0][-3:]}->{names[1][-3:]}", source=s, target=t, gt=gt,
-                              sym=sym, covered=np.unique(vb)))
-    lion_cat = root / "lion_cat"
-    if (lion_cat / "lion2cat").is_file() and "lion_cat" in only:
-        cat, lion = read_mesh(lion_cat / "cat-00.off"), read_mesh(lion_cat / "lion-00.off")
-        gt = np.loadtxt(lion_cat / "lion2cat", dtype=np.int64)
-        pairs.append(dict(name="cat->lion", source=cat, target=lion, gt=gt, sym=None,
-                          covered=np.arange(lion.n_vertices)))
+    for folder, load in (("faust", _faust_pair), ("faust_r", _faust_r_pair), ("lion_cat", _lion_cat_pair)):
+        pair = load(root / folder) if folder in only and (root / folder).is_dir() else None
+        if pair is not None:
+            pairs.append(pair)
+            if quick:  # the first layout found (FAUST when present); the rest is not read
+                break
     if not pairs:
         raise VolFMapsError(f"no surface pairs with ground truth found under {root}")
-    return pairs[:1] if quick else pairs  # quick: the first layout found (FAUST when present)
+    return pairs
+
+
+def _faust_pair(faust: Path) -> dict | None:
+    names = ["tr_reg_089.off", "tr_reg_090.off"]  # the direction of the issue and the reference run
+    if not all((faust / n).is_file() for n in names):
+        names = [p.name for p in sorted(faust.glob("*.off"))[:2]]
+    if len(names) != 2:
+        return None
+    s, t = read_mesh(faust / names[0]), read_mesh(faust / names[1])
+    if s.n_vertices != t.n_vertices:
+        return None
+    n = t.n_vertices
+    return dict(name=f"FAUST {names[0][-7:-4]}->{names[1][-7:-4]}", source=s, target=t,
+                gt=np.arange(n), sym=None, covered=np.arange(n))
+
+
+def _faust_r_pair(faust_r: Path) -> dict | None:
+    names = ["tr_reg_080", "tr_reg_084"]
+    if not all((faust_r / "corres" / f"{n}.vts").is_file() for n in names):
+        names = [p.stem for p in sorted((faust_r / "corres").glob("*.vts")) if ".sym" not in p.name][:2]
+    if len(names) != 2:
+        return None
+    s, t = read_mesh(faust_r / f"{names[0]}.off"), read_mesh(faust_r / f"{names[1]}.off")
+    va = np.loadtxt(faust_r / "corres" / f"{names[0]}.vts", dtype=np.int64) - 1
+    vb = np.loadtxt(faust_r / "corres" / f"{names[1]}.vts", dtype=np.int64) - 1
+    gt = np.full(t.n_vertices, -1)
+    gt[vb] = va
+    sym = None
+    sym_file = faust_r / "corres" / f"{names[0]}.sym.vts"
+    if sym_file.is_file():
+        sym = np.full(t.n_vertices, -1)
+        sym[vb] = np.loadtxt(sym_file, dtype=np.int64) - 1
+    return dict(name=f"FAUST_r {names[0][-3:]}->{names[1][-3:]}", source=s, target=t, gt=gt,
+                sym=sym, covered=np.unique(vb))
+
+
+def _lion_cat_pair(lion_cat: Path) -> dict | None:
+    if not (lion_cat / "lion2cat").is_file():
+        return None
+    cat, lion = read_mesh(lion_cat / "cat-00.off"), read_mesh(lion_cat / "lion-00.off")
+    gt = np.loadtxt(lion_cat / "lion2cat", dtype=np.int64)
+    return dict(name="cat->lion", source=cat, target=lion, gt=gt, sym=None, covered=np.arange(lion.n_vertices))
 
 
 def fig15(data: Path, quick: bool) -> dict:

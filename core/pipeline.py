@@ -308,10 +308,10 @@ def match(
             tets, embeddings = [], []
             for i, s in enumerate(surfaces):
                 sub = report.sub(0.15 * i, 0.15 * (i + 1))
-                override = {} if options.edge_length_fac is None else {"edge_length_fac": options.edge_length_fac}
                 key = tetrahedralize_key(s, options.preset, options.edge_length_fac)
                 t, e = _cached(cache, key, hits,
-                               lambda s=s, sub=sub, o=override: tetrahedralize(s, options.preset, progress=sub, **o))
+                               lambda s=s, sub=sub: tetrahedralize(s, options.preset, progress=sub,
+                                                                   edge_length_fac=options.edge_length_fac))
                 tets.append(t)
                 embeddings.append(e)
         else:

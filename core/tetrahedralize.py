@@ -329,7 +329,7 @@ def tetrahedralize(
     **ftetwild_options
         Override any fTetWild option: ``edge_length_fac``, ``edge_length_abs``, ``epsilon``,
         ``stop_energy``, ``num_opt_iter``, ``coarsen``, ``optimize``, ``simplify``,
-        ``num_threads``, ``disable_filtering``.
+        ``num_threads``, ``disable_filtering``. An option given as None keeps the preset's value.
 
     Returns
     -------
@@ -348,6 +348,7 @@ def tetrahedralize(
         raise MeshError(f"tetrahedralize() takes a TriMesh, got {type(surface).__name__}")
     if preset not in PRESETS:
         raise TetrahedralizationError(f"unknown preset {preset!r}; use one of {sorted(PRESETS)}")
+    ftetwild_options = {k: v for k, v in ftetwild_options.items() if v is not None}
     unknown = set(ftetwild_options) - _FTETWILD_KEYS
     if unknown:
         raise TetrahedralizationError(

@@ -125,8 +125,8 @@ class VOLFMAPS_OT_tetrahedralize(AsyncOperatorMixin, bpy.types.Operator):
                 def sub(f, msg, i=i):
                     if progress is not None:
                         progress((i + f) / n, msg)
-                override = {} if fac is None else {"edge_length_fac": fac}
-                cache[key] = tetrahedralize(mesh, payload["preset"], progress=sub, cancel=cancel, **override)
+                cache[key] = tetrahedralize(mesh, payload["preset"], progress=sub, cancel=cancel,
+                                            edge_length_fac=fac)
             out.append(cache[key])
         return out
 
