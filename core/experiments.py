@@ -37,6 +37,7 @@ from .spectral_metrics import (
 )
 from .transfer import connectivity_transfer, coordinate_extrapolation
 
+TABLE3_TUNED = "ZoomOut, k_init 40, orientation 0.01"
 EXPERIMENTS = ("fig9", "fig10", "fig11", "fig12", "fig13", "table3", "fig15")
 
 
@@ -225,7 +226,8 @@ def table3(data: Path, quick: bool) -> dict:
     from .pipeline import MatchOptions, match
 
     variants = {"FMaps": dict(zoomout="none"), "ZoomOut": dict(zoomout="full"),
-                "ZoomOut Fast": dict(zoomout="fast"), "Orthoprods": dict(basis="orthoprods")}
+                "ZoomOut Fast": dict(zoomout="fast"), "Orthoprods": dict(basis="orthoprods"),
+                TABLE3_TUNED: dict(zoomout="full", k_init=40, orientation_weight=0.01)}
     if quick:
         variants = {"ZoomOut": dict(zoomout="full", n_eigen=40, k_final=30)}
     rows = []
@@ -234,11 +236,13 @@ def table3(data: Path, quick: bool) -> dict:
         cache: dict = {}
         for variant, opts in variants.items():
             print(f"[table3] {name} ({a.n_vertices} vertices) {variant}", flush=True)
+            start = time.perf_counter()
             try:
                 r = match(a, b, MatchOptions(**opts), cache=cache)
             except VolFMapsError as exc:
                 rows.append({"pair": name, "variant": variant, "error": str(exc)})
                 continue
+            seconds = round(time.perf_counter() - start, 1)  # the first variant also builds the bases
             gt = np.arange(b.n_vertices)
             sample = np.arange(0, b.n_vertices, max(1, b.n_vertices // 1000))  # Dijkstra from 1000 vertices
             rows.append({
@@ -248,6 +252,7 @@ def table3(data: Path, quick: bool) -> dict:
                 "continuity": metrics.continuity(r.volume_map, a, b),
                 "dirichlet": metrics.dirichlet_energy(r.volume_map, a, b),
                 "flips_%": metrics.flipped_tets(r.transferred_volume, a),
+                "seconds": seconds,
             })
     return {"rows": rows, "caption": "Table 3: automatic matching on same-connectivity volume pairs",
             "options": {v: MatchOptions(**o).to_dict() for v, o in variants.items()}}
@@ -571,11 +576,23 @@ def discussion(name: str, result: dict) -> list[str]:
             c, cov, f = (_mean(rows, k, variant=variant) for k in ("continuity", "coverage_%", "flips_%"))
             lines.append(f"| {variant} | {ref['continuity']} / {c:.2f} | {ref['coverage_%']} / {cov:.1f} | "
                          f"{ref['flips_%']} / {f:.1f} |")
+        tuned = [r for r in rows if r.get("variant") == TABLE3_TUNED]
+        if tuned:
+            base = {r["pair"]: r for r in rows if r.get("variant") == "ZoomOut"}
+            lines += ["", f"{TABLE3_TUNED} (not in the paper; the setting docs/matching.md recommends for "
+                      "automatic matching) against ZoomOut with the paper's defaults, per pair (geodesic error, "
+                      "coverage, flips):", ""]
+            for r in tuned:
+                b = base.get(r["pair"])
+                if b is not None:
+                    lines.append(f"- {r['pair']}: {b['geodesic_error']:.3g} -> {r['geodesic_error']:.3g}, "
+                                 f"{b['coverage_%']:.1f}% -> {r['coverage_%']:.1f}%, "
+                                 f"{b['flips_%']:.2f}% -> {r['flips_%']:.2f}%")
         su = [r for r in rows if "armadillo" in r["pair"]]
         if su:
             lines += ["", "On armadillo03, the one pair of Su et al.'s dataset in the shared data (paper / ours):", ""]
-            for r in su:
-                ref = PAPER_TABLE3.get(r["variant"], {})
+            for r in (r for r in su if r["variant"] in PAPER_TABLE3):
+                ref = PAPER_TABLE3[r["variant"]]
                 lines.append(f"- {r['variant']}: continuity {ref.get('continuity')} / {r['continuity']:.2f}, "
                              f"coverage {ref.get('coverage_%')} / {r['coverage_%']:.1f}%, flips "
                              f"{ref.get('flips_%')} / {r['flips_%']:.2f}%")

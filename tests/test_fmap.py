@@ -128,6 +128,22 @@ def test_cactus_coordinate_transfer_beats_the_reference(cactus):
     assert metrics.flipped_tets(X, a) == 0.0
 
 
+def test_orientation_term_cures_the_cactus_left_right_flip(cactus):
+    """The cactus is left/right symmetric: the automatic paper-default map partly flips (Table 3)."""
+    a, b = (m.scaled_to_unit_volume()[0] for m in cactus)
+    truth = np.arange(b.n_vertices)  # same tets
+    sample = np.arange(0, b.n_vertices, 5)
+    cache: dict = {}
+    paper = match(a, b, MatchOptions(), cache=cache)
+    tuned = match(a, b, MatchOptions(k_init=40, orientation_weight=0.01), cache=cache)
+    paper_err = metrics.geodesic_error(paper.volume_map, truth, a, sample=sample).mean()
+    tuned_err = metrics.geodesic_error(tuned.volume_map, truth, a, sample=sample).mean()
+    assert paper_err > 0.1  # measured 0.143, 32% flipped tets
+    assert tuned_err < 0.05 and tuned_err < 0.3 * paper_err  # measured 0.024
+    assert metrics.flipped_tets(tuned.transferred_volume, a) < 9.72  # the paper's Table 3 ZoomOut average
+    assert metrics.coverage(tuned.volume_map, a) > 0.9  # measured 95.8%
+
+
 def test_signal_and_label_transfer(bar_pair):
     rest, bent = bar_pair
     b1, b2 = eigen_basis(rest, 40), eigen_basis(bent, 40)
@@ -169,8 +185,13 @@ def test_match_identity_fast_zoomout_and_determinism(bar_pair):
     assert err.mean() < 0.02
     assert metrics.coverage(r1.volume_map, rest) > 0.8
     assert 0.8 < metrics.continuity(r1.volume_map, rest, bent) < 1.5
-    assert metrics.dirichlet_energy(np.arange(bent.n_vertices), rest, bent) == pytest.approx(
-        metrics.dirichlet_energy(np.arange(bent.n_vertices), rest, bent))
+    identity = np.arange(bent.n_vertices)
+    assert metrics.dirichlet_energy(identity, bent, bent) == pytest.approx(1.0, abs=1e-12)
+    assert metrics.dirichlet_energy(r1.volume_map, rest, bent) < 1.2
+    scrambled = identity.copy()
+    picked = np.random.default_rng(0).choice(bent.n_vertices, bent.n_vertices // 10, replace=False)
+    scrambled[picked] = np.roll(picked, 1)
+    assert metrics.dirichlet_energy(scrambled, rest, bent) > 2.0
 
 
 def test_match_on_surfaces_through_tetrahedralisation():
