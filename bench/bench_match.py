@@ -1,8 +1,10 @@
 """Stage times and peak memory of ``core.match``; full vs fast ZoomOut side by side.
 
 Cases (each in a fresh process):
-- FAUST tr_reg_090 -> tr_reg_089 (surfaces, tetrahedralised; ground truth = identity) with
-  5 farthest-point landmarks, volume and surface pipelines;
+- FAUST tr_reg_089 -> tr_reg_090 (surfaces, tetrahedralised; ground truth = identity) with
+  5 farthest-point landmarks: the volume pipeline (2.6k tet vertices, fewer than fast ZoomOut's
+  5000 samples, so only full ZoomOut) and the surface pipeline (6890 vertices) with full and fast
+  ZoomOut;
 - a generated twisted + bent bar of about 55k tet vertices (identity ground truth), full ZoomOut
   against fast ZoomOut: time ratio and mean geodesic error.
 
@@ -20,21 +22,23 @@ from _common import ROOT, isolated, print_table, write_results
 FAUST = ROOT.parent / "shared" / "data" / "surface" / "faust"
 
 
-def faust_case(space: str) -> dict:
+def faust_case(space: str, zoom: str) -> dict:
     import numpy as np
 
     import core
     from core import metrics
     from core.pointmap import farthest_point_sampling
 
-    src = core.read_mesh(FAUST / "tr_reg_090.off")
-    tgt = core.read_mesh(FAUST / "tr_reg_089.off")
+    src = core.read_mesh(FAUST / "tr_reg_089.off")
+    tgt = core.read_mesh(FAUST / "tr_reg_090.off")
     lm = farthest_point_sampling(tgt.vertices, 5)
-    opts = core.MatchOptions(space=space, correspondence="landmarks", landmarks=np.column_stack([lm, lm]))
+    opts = core.MatchOptions(space=space, correspondence="landmarks", landmarks=np.column_stack([lm, lm]),
+                             zoomout=zoom)
     r = core.match(src, tgt, opts)
     gt = np.arange(tgt.n_vertices)
     return {
-        "case": f"FAUST 090->089 {space}",
+        "case": f"FAUST 089->090 {space}, {zoom} ZoomOut",
+        "vertices": r.diagnostics["sizes"]["target_" + ("tet_vertices" if space == "volume" else "surface_vertices")],
         "mean_euclidean_m": float(metrics.euclidean_error(r.surface_map, gt, src.vertices).mean()),
         "mean_geodesic": float(metrics.geodesic_error(r.surface_map, gt, src).mean()),
         **{f"t_{k}": v for k, v in r.diagnostics["timings"].items()},
@@ -73,22 +77,25 @@ def main() -> None:
     args = parser.parse_args()
     rows = []
     if not args.skip_faust and FAUST.is_dir():
-        for space in ("volume", "surface"):
-            rows.append(isolated(faust_case, space, timeout=args.timeout))
+        for space, zoom in (("volume", "full"), ("surface", "full"), ("surface", "fast")):
+            rows.append(isolated(faust_case, space, zoom, timeout=args.timeout))
             print(rows[-1], flush=True)
     bar = {}
     for zoom in ("fast", "full"):
         bar[zoom] = isolated(bar_case, args.bar, zoom, args.samples, timeout=args.timeout)
         rows.append(bar[zoom])
         print(rows[-1], flush=True)
-    cols = ["case", "mean_euclidean_m", "mean_geodesic", "t_tetrahedralize", "t_eigenbasis", "t_initial_map",
-            "t_zoomout", "t_pointmaps", "t_transfer_volume", "total_s", "peak_rss_mb", "error"]
+    cols = ["case", "vertices", "mean_euclidean_m", "mean_geodesic", "t_tetrahedralize", "t_eigenbasis",
+            "t_initial_map", "t_zoomout", "t_pointmaps", "t_transfer_volume", "total_s", "peak_rss_mb", "error"]
     print_table(rows, cols)
-    if "t_zoomout" in bar["fast"] and "t_zoomout" in bar["full"]:
-        ratio = bar["full"]["t_zoomout"] / max(bar["fast"]["t_zoomout"], 1e-9)
-        rel = bar["fast"]["mean_geodesic"] / max(bar["full"]["mean_geodesic"], 1e-12)
-        print(f"\nfast ZoomOut: {ratio:.1f}x faster than full at {bar['full']['vertices']} vertices; "
-              f"mean geodesic error {rel:.2f}x the full one")
+    faust = {r["case"].rsplit(", ", 1)[1].split()[0]: r
+             for r in rows if r.get("case", "").startswith("FAUST 089->090 surface")}
+    for full, fast in ((faust.get("full"), faust.get("fast")), (bar["full"], bar["fast"])):
+        if full and fast and "t_zoomout" in full and "t_zoomout" in fast:
+            ratio = full["t_zoomout"] / max(fast["t_zoomout"], 1e-9)
+            rel = fast["mean_geodesic"] / max(full["mean_geodesic"], 1e-12)
+            print(f"\n{full['case'].split(',')[0]}: fast ZoomOut {ratio:.1f}x faster than full at {full['vertices']} "
+                  f"vertices; mean geodesic error {rel:.2f}x the full one")
     print(f"wrote {write_results('match', rows)}")
 
 

@@ -384,8 +384,9 @@ def plot(name: str, result: dict, path: Path) -> None:
     import matplotlib.pyplot as plt
 
     rows = [r for r in result["rows"] if "error" not in r]
-    if name in ("fig12", "fig13", "fig15"):
-        {"fig12": _plot_fig12, "fig13": _plot_fig13, "fig15": _plot_fig15}[name](rows, result["caption"], path, plt)
+    if name in ("fig12", "fig13", "fig15", "table3"):
+        plotters = {"fig12": _plot_fig12, "fig13": _plot_fig13, "fig15": _plot_fig15, "table3": _plot_table3}
+        plotters[name](rows, result["caption"], path, plt)
         return
     fig, ax = plt.subplots(figsize=(7, 4))
     if name == "fig9":
@@ -408,15 +409,32 @@ def plot(name: str, result: dict, path: Path) -> None:
                    label=kind)
         ax.set_xticks(x, [r["pair"] for r in rows])
         ax.set_ylabel("relative geodesic distortion")
-    elif name == "table3":
-        x = np.arange(len(rows))
-        ax.bar(x, [r["flips_%"] for r in rows])
-        ax.set_xticks(x, [f"{r['pair']}\n{r['variant']}" for r in rows], fontsize=7)
-        ax.set_ylabel("flipped tets (%)")
     ax.set_title(result["caption"], fontsize=9)
     if ax.get_legend_handles_labels()[0]:
         ax.legend(fontsize=7)
     fig.tight_layout()
+    fig.savefig(path, dpi=110)
+    plt.close(fig)
+
+
+def _plot_table3(rows: list[dict], caption: str, path: Path, plt) -> None:
+    pairs = list(dict.fromkeys(r["pair"] for r in rows))
+    variants = list(dict.fromkeys(r["variant"] for r in rows))
+    fig, axes = plt.subplots(1, 2, figsize=(12, 4.5))
+    width = 0.8 / max(len(variants), 1)
+    x = np.arange(len(pairs))
+    for ax, key, label in ((axes[0], "geodesic_error", "geodesic error / cbrt(volume)"),
+                           (axes[1], "flips_%", "flipped tets after Alg. 1 (%)")):
+        for i, variant in enumerate(variants):
+            by_pair = {r["pair"]: r[key] for r in rows if r["variant"] == variant}
+            ax.bar(x + (i - (len(variants) - 1) / 2) * width, [by_pair.get(p, np.nan) for p in pairs], width,
+                   label=variant)
+        ax.set_xticks(x, pairs, fontsize=8, rotation=15)
+        ax.set_ylabel(label)
+    fig.suptitle(caption, fontsize=9)
+    fig.legend(*axes[0].get_legend_handles_labels(), loc="upper center", ncol=len(variants), fontsize=7,
+               bbox_to_anchor=(0.5, 0.95))
+    fig.tight_layout(rect=(0, 0, 1, 0.9))
     fig.savefig(path, dpi=110)
     plt.close(fig)
 

@@ -212,6 +212,23 @@ def test_show_correspondence_and_retopologize(scene, ext):
     assert np.allclose(co.reshape(-1, 3).mean(axis=0), [3, 0, 0], atol=0.05)
 
 
+def test_surface_matching_writes_no_tets_and_refuses_volume_transfer(scene, ext):
+    src, tgt = pair(scene, deform=False)
+    scene.volfmaps.space = "surface"
+    n_objects = len(bpy.data.objects)
+    assert bpy.ops.volfmaps.show_correspondence() == {"FINISHED"}
+    assert len(bpy.data.objects) == n_objects  # no tet objects: the surface pipeline never tetrahedralises
+    sid = np.zeros(len(tgt.data.vertices), dtype=np.int32)
+    tgt.data.attributes["volfmaps_source_vertex"].data.foreach_get("value", sid)
+    assert np.array_equal(sid, np.arange(len(tgt.data.vertices)))  # same sphere, identity correspondence
+    assert json.loads(scene.volfmaps.last_report)["sizes"]["target_tet_vertices"] is None
+    assert not bpy.ops.volfmaps.transfer_volume.poll()
+    with pytest.raises(RuntimeError, match="Match on"):
+        bpy.ops.volfmaps.transfer_volume()
+    scene.volfmaps.space = "volume"
+    assert bpy.ops.volfmaps.transfer_volume.poll()
+
+
 def test_undo_restores_the_scene(scene, ext):
     src, tgt = pair(scene)
     bpy.ops.ed.undo_push(message="before")
@@ -304,6 +321,12 @@ def test_headless_command_on_generated_files(scene, ext, tmp_path):
     assert report["source"] == "a" and report["target"] == "b"
     bpy.ops.wm.open_mainfile(filepath=str(out))
     assert "a_in_b_points" in bpy.data.objects and "volfmaps_correspondence" in bpy.data.objects["b"].data.attributes
+    code = cli.main(["match", str(tmp_path / "a.obj"), str(tmp_path / "b.ply"), "--output", str(out),
+                     "--correspondence", "identity", "--n-eigen", "40", "--k-final", "30", "--space", "surface"])
+    assert code == 0
+    bpy.ops.wm.open_mainfile(filepath=str(out))
+    assert "a_in_b_points" not in bpy.data.objects
+    assert "volfmaps_correspondence" in bpy.data.objects["b"].data.attributes
     # from a .blend
     code = cli.main(["tetrahedralize", f"{out}:a", "--output", str(tmp_path / "t.blend"), "--preset", "draft"])
     assert code == 0

@@ -4,7 +4,7 @@ Subcommands:
 
 - ``tetrahedralize MESH --output OUT.blend [--report R.json] [--preset P]``
 - ``match SOURCE TARGET --output OUT.blend [--report R.json] [options]``: also writes the
-  transferred volume and the correspondence colours
+  transferred volume (not with ``--space surface``) and the correspondence colours
 - ``transfer SOURCE TARGET --output OUT.blend [--attributes a,b]``: match, then transfer attributes
 
 MESH, SOURCE and TARGET are mesh files (.obj, .ply, .stl, .off, .mesh, ...) or ``file.blend:Object``.
@@ -63,6 +63,9 @@ def _parser() -> argparse.ArgumentParser:
                             ("transfer", "match, then transfer attributes onto the target")):
         m = sub.add_parser(name, help=help_text)
         common(m, pair=True)
+        m.add_argument("--space", choices=["volume", "surface"], default="volume",
+                       help="match with the volume Laplacian (the paper) or the surface one; surface "
+                            "matching writes no transferred volume (default: volume)")
         m.add_argument("--basis", choices=["lbo", "cmh", "orthoprods"], default="lbo",
                        help="function basis ZoomOut refines in (default: lbo)")
         m.add_argument("--correspondence", choices=["auto", "identity", "landmarks"], default="auto",
@@ -138,8 +141,10 @@ def main(argv: list[str] | None = None) -> int:
             settings.orientation_weight = args.orientation_weight
             settings.k_final = args.k_final
             settings.zoomout = args.zoomout
+            settings.space = args.space
             _run(bpy.ops.volfmaps.match)
-            _run(bpy.ops.volfmaps.transfer_volume)
+            if args.space == "volume":
+                _run(bpy.ops.volfmaps.transfer_volume)
             _run(bpy.ops.volfmaps.show_correspondence)
             if args.command == "transfer":
                 _run(bpy.ops.volfmaps.transfer_attributes, names=args.attributes)

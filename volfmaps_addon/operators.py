@@ -221,6 +221,13 @@ class VOLFMAPS_OT_transfer_volume(_PairOperator, bpy.types.Operator):
     bl_label = "Transfer Volume"
     bl_options = {"REGISTER", "UNDO"}
 
+    @classmethod
+    def poll(cls, context):
+        if context.scene.volfmaps.space != "volume":
+            cls.poll_message_set("Transfer Volume needs the volumetric match: set 'Match on' to Volume")
+            return False
+        return super().poll(context)
+
     def apply(self, context, payload, result, reused):
         settings = context.scene.volfmaps
         base = f"{payload['source']}_in_{payload['target']}"

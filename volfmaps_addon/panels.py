@@ -31,8 +31,10 @@ class VIEW3D_PT_volfmaps(bpy.types.Panel):
 
         box = layout.box()
         box.label(text="Method", icon="SETTINGS")
-        box.prop(settings, "preset")
-        box.prop(settings, "edge_length")
+        box.prop(settings, "space")
+        if settings.space == "volume":
+            box.prop(settings, "preset")
+            box.prop(settings, "edge_length")
         box.prop(settings, "basis")
         row = box.row(align=True)
         row.prop(settings, "n_eigen")

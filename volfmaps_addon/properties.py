@@ -42,6 +42,18 @@ class VolFMapsSettings(bpy.types.PropertyGroup):
                     "resolution preset (0: the preset's; balanced is 0.03; at least 0.005). Smaller is "
                     "finer and slower",
     )
+    space: EnumProperty(
+        name="Match on",
+        items=[
+            ("volume", "Volume", "Volumetric functional maps (the paper): also places the source's tets in the "
+                                 "target"),
+            ("surface", "Surface", "The same pipeline on the surface Laplacian: no tets and no volume transfer. "
+                                   "On near-isometric bodies (FAUST) its surface maps are 2-5x more accurate "
+                                   "(docs/matching.md)"),
+        ],
+        default="volume",
+        description="Which Laplacian the correspondence is computed with",
+    )
     basis: EnumProperty(
         name="Basis",
         items=[
@@ -108,6 +120,7 @@ class VolFMapsSettings(bpy.types.PropertyGroup):
             orientation_weight=self.orientation_weight,
             k_final=min(self.k_final, self.n_eigen),
             zoomout=self.zoomout,
+            space=self.space,
             preset=self.preset,
             edge_length_fac=self.edge_length_fac(),
         )
