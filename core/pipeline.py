@@ -29,14 +29,13 @@ from .fmap import (
 )
 from .gradients import gradient_operator, orientation_operator
 from .mesh import TetMesh, TriMesh
-from .operators import laplacian
 from .pointmap import farthest_point_sampling, fmap_to_pointmap, pointmap_to_fmap, sample_cell_masses
 from .progress import CancelFlag, ProgressCallback, Reporter
 from .spectral_metrics import fmap_laplacian_commutativity, fmap_orthogonality
 from .tetrahedralize import PRESETS, SurfaceEmbedding, check_edge_length_fac, embed_surface, tetrahedralize
 from .transfer import connectivity_transfer, coordinate_extrapolation, weighted_lstsq
 
-__all__ = ["MatchOptions", "MatchResult", "match", "mesh_digest", "tetrahedralize_key"]
+__all__ = ["MatchOptions", "MatchResult", "match", "mesh_digest", "surface_domain", "tetrahedralize_key"]
 
 
 @dataclass(frozen=True)
@@ -182,6 +181,9 @@ class MatchResult:
     source_basis, target_basis : Basis
         The bases ZoomOut worked in.
     source_embedding, target_embedding : SurfaceEmbedding or None
+        Where the input surface's vertices lie on the domain the basis lives on: the tets'
+        boundary, or (surface pipeline) the welded, cleaned surface of :func:`surface_domain`.
+        None when the basis lives on the input surface itself.
     transferred_volume : TetMesh or None
         The source tet mesh with vertices placed in the target (Alg. 1).
     extrapolated_volume : TetMesh or None
@@ -206,6 +208,58 @@ class MatchResult:
     transferred_volume: TetMesh | None
     extrapolated_volume: TetMesh | None
     diagnostics: dict
+
+
+def surface_domain(surface: TriMesh) -> tuple[TriMesh, SurfaceEmbedding | None]:
+    """The surface the surface pipeline computes its basis on, and where the input's vertices lie on it.
+
+    Exact duplicate vertices are welded and degenerate faces dropped; a vertex no face uses goes to
+    the nearest kept vertex. Users' meshes are often split at seams or carry loose vertices, on which
+    the surface Laplacian is singular; the volume pipeline does not need this, since fTetWild
+    rebuilds the surface.
+
+    Parameters
+    ----------
+    surface : TriMesh
+
+    Returns
+    -------
+    domain : TriMesh
+        ``surface`` itself when it is already clean.
+    embedding : SurfaceEmbedding or None
+        None when ``domain is surface``; otherwise each input vertex as one domain vertex (weights
+        (1, 0, 0); ``face`` and ``tet`` are -1).
+    """
+    from scipy.spatial import cKDTree
+
+    welded, to_welded = surface.weld(0.0)
+    keep = ~welded.degenerate_faces()
+    if not keep.any():
+        raise VolFMapsError("every face of the surface is degenerate (zero area): there is nothing to match")
+    domain, kept = TriMesh(welded.vertices, welded.faces[keep]).remove_unreferenced()
+    if domain.n_vertices == surface.n_vertices and np.array_equal(domain.faces, surface.faces):
+        return surface, None
+    welded_to_domain = np.full(welded.n_vertices, -1, dtype=np.int64)
+    welded_to_domain[kept] = np.arange(kept.size)
+    index = welded_to_domain[to_welded]
+    loose = index < 0
+    if loose.any():
+        index[loose] = cKDTree(domain.vertices).query(surface.vertices[loose])[1]
+    n = surface.n_vertices
+    weights = np.zeros((n, 3))
+    weights[:, 0] = 1.0
+    return domain, SurfaceEmbedding(
+        face=np.full(n, -1, dtype=np.int64), tet=np.full(n, -1, dtype=np.int64),
+        vertex_ids=np.repeat(index[:, None], 3, axis=1), weights=weights,
+        distance=np.linalg.norm(surface.vertices - domain.vertices[index], axis=1),
+        n_tet_vertices=domain.n_vertices,
+    )
+
+
+def _vertex_areas(surface: TriMesh) -> np.ndarray:
+    """(n,) float ndarray: a third of the incident face areas (0 for loose vertices), without checks."""
+    areas = np.repeat(surface.face_areas / 3.0, 3)
+    return np.bincount(surface.faces.ravel(), weights=areas, minlength=surface.n_vertices)
 
 
 def _landmark_vertices(embedding: SurfaceEmbedding | None, surface_ids: np.ndarray) -> np.ndarray:
@@ -315,16 +369,18 @@ def match(
                 tets.append(t)
                 embeddings.append(e)
         else:
-            tets, embeddings = [None, None], [None, None]
+            tets = [None, None]
+            cleaned = [surface_domain(s) for s in surfaces]
+            embeddings = [e for _, e in cleaned]
     lap("tetrahedralize")
-    domains = tets if options.space == "volume" else surfaces
+    domains = tets if options.space == "volume" else [d for d, _ in cleaned]
     if domains[0].n_components() != domains[1].n_components():
         raise VolFMapsError(
             f"the shapes have different numbers of connected components ({domains[0].n_components()} "
             f"vs {domains[1].n_components()}); functional maps need matching components: remove "
             "loose parts or pick a preset that closes them"
         )
-    identity_on = domains if isinstance(source, TetMesh) or options.space == "surface" else surfaces
+    identity_on = domains if isinstance(source, TetMesh) or all(e is None for e in embeddings) else surfaces
     if options.correspondence == "identity" and identity_on[0].n_vertices != identity_on[1].n_vertices:
         raise VolFMapsError(
             f"correspondence='identity' needs the same vertex numbering, but the shapes have "
@@ -364,7 +420,7 @@ def match(
         C0 = pointmap_to_fmap(np.arange(domains[1].n_vertices), bases[0].functions[:, :k0],
                               bases[1].functions[:, :k0], bases[1].mass)
     elif options.correspondence == "identity":  # same surfaces, different tet meshes: fit on them
-        weights = np.asarray(laplacian(surfaces[1])[1].diagonal())
+        weights = _vertex_areas(surfaces[1])
         C0 = weighted_lstsq(on_surface(1, bases[1].functions[:, :k0]),
                             on_surface(0, bases[0].functions[:, :k0]), weights)
     else:

@@ -225,6 +225,14 @@ def test_surface_matching_writes_no_tets_and_refuses_volume_transfer(scene, ext)
     assert not bpy.ops.volfmaps.transfer_volume.poll()
     with pytest.raises(RuntimeError, match="Match on"):
         bpy.ops.volfmaps.transfer_volume()
+    co = np.zeros(len(src.data.vertices) * 3, dtype=np.float32)
+    src.data.vertices.foreach_get("co", co)
+    src.data.attributes.new("height", "FLOAT", "POINT").data.foreach_set("value", co[2::3])
+    assert bpy.ops.volfmaps.transfer_attributes(continuous="FUNCTIONAL") == {"FINISHED"}
+    out = np.zeros(len(tgt.data.vertices), dtype=np.float32)
+    tgt.data.attributes["volfmaps_height"].data.foreach_get("value", out)
+    assert np.abs(out - co[2::3]).mean() < 0.05  # the same sphere: the same heights, through the surface basis
+    assert bpy.ops.volfmaps.retopologize() == {"FINISHED"}
     scene.volfmaps.space = "volume"
     assert bpy.ops.volfmaps.transfer_volume.poll()
 

@@ -176,6 +176,34 @@ def test_match_with_landmarks_finds_the_deformation(bar_pair, basis):
     assert set(r.diagnostics["timings"]) >= {"eigenbasis", "initial_map", "zoomout", "pointmaps"}
 
 
+def test_surface_pipeline_on_a_split_surface_with_loose_and_degenerate_parts(bar_pair):
+    """Users' meshes are split at seams and carry junk; the surface pipeline cleans a copy."""
+    from core import TriMesh
+    from core.pipeline import surface_domain
+
+    rest, bent = (m.boundary.surface for m in bar_pair)
+    assert surface_domain(rest)[1] is None  # a clean surface is used as it is
+    split = bent.vertices[bent.faces].reshape(-1, 3)  # every face with its own three vertices
+    faces = np.arange(len(split)).reshape(-1, 3)
+    messy = TriMesh(np.vstack([split, [[50.0, 0, 0]]]),  # plus a loose vertex and a degenerate face
+                    np.vstack([faces, [[0, 0, 1]]]))
+    truth = np.append(bent.faces.ravel(), bent.faces[0, 0])  # the bent vertex each messy vertex copies
+    domain, embedding = surface_domain(messy)
+    assert domain.n_vertices == bent.n_vertices and domain.n_faces == bent.n_faces
+    assert np.allclose(embedding.interpolate(domain.vertices)[:-1], split)
+    lm = farthest_point_sampling(rest.vertices, 6)
+    first_copy = np.unique(bent.faces.ravel(), return_index=True)[1]
+    opts = dict(space="surface", correspondence="landmarks", n_eigen=60, k_final=40)
+    clean = match(rest, bent, MatchOptions(landmarks=np.column_stack([lm, lm]), **opts))
+    r = match(rest, messy, MatchOptions(landmarks=np.column_stack([lm, first_copy[lm]]), **opts))
+    assert r.surface_map.shape == (messy.n_vertices,)
+    err = metrics.geodesic_error(r.surface_map[:-1], truth[:-1], rest)
+    clean_err = metrics.geodesic_error(clean.surface_map, np.arange(bent.n_vertices), rest)
+    assert err.mean() < 0.025 and err.mean() < 1.2 * clean_err.mean()  # measured 0.0186 and 0.0188
+    with pytest.raises(VolFMapsError, match="same vertex numbering"):
+        match(rest, messy, MatchOptions(space="surface", correspondence="identity", n_eigen=60, k_final=40))
+
+
 def test_match_identity_fast_zoomout_and_determinism(bar_pair):
     rest, bent = bar_pair
     opts = MatchOptions(correspondence="identity", n_eigen=60, k_final=40, zoomout="fast", fast_samples=300)
