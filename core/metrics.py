@@ -23,6 +23,8 @@ __all__ = [
     "continuity",
     "dirichlet_energy",
     "flipped_tets",
+    "orientation_reversal",
+    "MIRRORED_SHARE",
     "volume_ratios",
     "geodesic_distortion",
     "normalization",
@@ -154,3 +156,64 @@ def volume_ratios(transferred: TetMesh, reference: TetMesh) -> np.ndarray:
 def flipped_tets(transferred: TetMesh, reference: TetMesh) -> float:
     """Percentage of tets whose orientation the transfer inverted (volume ratio <= 0)."""
     return float(100.0 * (volume_ratios(transferred, reference) <= 0).mean())
+
+
+#: Above this :func:`orientation_reversal`, a map is reported as partly mirrored. Measured on FAUST
+#: 089 -> 090: good maps 0.014-0.08, a partly flipped automatic map 0.51, the mirror image 0.97.
+MIRRORED_SHARE = 0.25
+
+
+def _enclosed_volume(surface: TriMesh) -> float:
+    """Signed volume the faces enclose (6x; negative when they wind inwards)."""
+    v = surface.vertices[surface.faces]
+    return float(np.einsum("ij,ij->", v[:, 0], np.cross(v[:, 1], v[:, 2])))
+
+
+def _outward_vertex_normals(surface: TriMesh) -> np.ndarray:
+    """(n, 3) area-weighted vertex normals, flipped when the faces wind inwards (negative volume)."""
+    v, f = surface.vertices, surface.faces
+    face_normals = np.cross(v[f[:, 1]] - v[f[:, 0]], v[f[:, 2]] - v[f[:, 0]])
+    normals = np.column_stack([
+        np.bincount(f.ravel(), weights=np.repeat(face_normals[:, c], 3), minlength=len(v)) for c in range(3)
+    ])
+    return -normals if _enclosed_volume(surface) < 0 else normals
+
+
+def orientation_reversal(p2p_21: np.ndarray, shape1: TriMesh, shape2: TriMesh) -> float:
+    """Share of the target's area that the map mirrors: 0 orientation-preserving, about 1 a mirror image.
+
+    Each target face is carried to the triangle of its three matched source vertices; the face
+    counts as reversed when that triangle faces against the source's (outward) vertex normals
+    there. Faces whose three vertices do not map to three distinct vertices are skipped; the rest
+    are weighted by their area. No ground truth is needed, so this flags a left/right flip of an
+    automatic map (FAUST 089 -> 090: 0.014 with landmarks, 0.51 for a partly flipped automatic map,
+    0.97 for the mirror image). Inward-wound surfaces (negative enclosed volume) are handled.
+
+    Parameters
+    ----------
+    p2p_21 : (n2,) int ndarray
+        For each vertex of ``shape2``, a vertex of ``shape1``.
+    shape1, shape2 : TriMesh
+
+    Returns
+    -------
+    float in [0, 1]; nan when no face maps to a proper triangle.
+    """
+    if not (isinstance(shape1, TriMesh) and isinstance(shape2, TriMesh)):
+        raise VolFMapsError("orientation_reversal compares surfaces; for tet meshes use flipped_tets")
+    p2p = np.asarray(p2p_21, dtype=np.int64)
+    if p2p.shape != (shape2.n_vertices,):
+        raise VolFMapsError(f"the point map needs one entry per target vertex ({shape2.n_vertices}), got {p2p.shape}")
+    if p2p.size and (p2p.min() < 0 or p2p.max() >= shape1.n_vertices):
+        raise VolFMapsError(f"point-map entries must be vertex indices of shape 1 (0..{shape1.n_vertices - 1})")
+    image = p2p[shape2.faces]
+    proper = (image[:, 0] != image[:, 1]) & (image[:, 1] != image[:, 2]) & (image[:, 0] != image[:, 2])
+    x = shape1.vertices
+    image_normals = np.cross(x[image[:, 1]] - x[image[:, 0]], x[image[:, 2]] - x[image[:, 0]])
+    source_normals = _outward_vertex_normals(shape1)[image].sum(axis=1)
+    facing = np.einsum("ij,ij->i", image_normals, source_normals)
+    if _enclosed_volume(shape2) < 0:  # an inward-wound target reverses every image triangle's winding
+        facing = -facing
+    weights = shape2.face_areas * proper
+    total = weights.sum()
+    return float((weights * (facing < 0)).sum() / total) if total > 0 else float("nan")

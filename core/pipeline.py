@@ -29,6 +29,7 @@ from .fmap import (
 )
 from .gradients import gradient_operator, orientation_operator
 from .mesh import TetMesh, TriMesh
+from .metrics import orientation_reversal
 from .pointmap import farthest_point_sampling, fmap_to_pointmap, pointmap_to_fmap, sample_cell_masses
 from .progress import CancelFlag, ProgressCallback, Reporter
 from .spectral_metrics import fmap_laplacian_commutativity, fmap_orthogonality
@@ -189,7 +190,10 @@ class MatchResult:
     extrapolated_volume : TetMesh or None
         The source tet mesh fitted to the target boundary and extended inside (Alg. 2).
     diagnostics : dict
-        Timings per stage (s), sizes, ||C||_O, ||C||_L, flipped tets and volume ratios.
+        Timings per stage (s), sizes, ||C||_O, ||C||_L, flipped tets and volume ratios, and
+        ``surface_orientation_reversed``: the share of the target surface the surface map mirrors
+        (:func:`core.metrics.orientation_reversal`; above about 0.25 the map is partly flipped
+        left/right: add landmarks, or use ``k_init=40, orientation_weight=0.01``).
     """
 
     surface_map: np.ndarray
@@ -513,6 +517,7 @@ def match(
             "k_final": k_final,
             "n_eigen": n_eigen,
         },
+        surface_orientation_reversed=orientation_reversal(surface_map, surfaces[0], surfaces[1]),
         fmap_orthogonality=fmap_orthogonality(C_lbo),
         fmap_laplacian_commutativity=fmap_laplacian_commutativity(
             C_lbo, lbos[0].evals[:k_lbo], lbos[1].evals[:k_lbo]

@@ -119,6 +119,7 @@ def test_match_is_cached_and_leaves_meshes_unchanged(scene, ext):
     assert bpy.ops.volfmaps.match() == {"FINISHED"}
     first = json.loads(scene.volfmaps.last_report)
     assert first["reused"] is False
+    assert first["surface_orientation_reversed"] < 0.05  # identity correspondence: nothing mirrored
     assert bpy.ops.volfmaps.match() == {"FINISHED"}
     assert json.loads(scene.volfmaps.last_report)["reused"] is True
     assert (bridge.mesh_state(src), bridge.mesh_state(tgt)) == states

@@ -1,7 +1,7 @@
 import numpy as np
 import pytest
 
-from core import eigen_basis
+from core import eigen_basis, metrics
 from core.shapes import ball_tet_mesh, box_tet_mesh, twisted_bar
 from core.spectral_metrics import (
     boundary_trace_reconstruction_error,
@@ -88,3 +88,30 @@ def test_geodesic_distortion_zero_for_isometry():
     assert np.allclose(geodesic_distortion(d, 2 * d, pairs), 1)
     with pytest.raises(Exception, match="source vertices"):
         geodesic_distances(mesh, [mesh.n_vertices])
+
+
+def test_orientation_reversal_tells_rotations_from_mirror_images():
+    from scipy.spatial import cKDTree
+
+    from core import TriMesh, VolFMapsError
+    from core.shapes import icosphere
+
+    sphere = icosphere(3)
+    v = sphere.vertices * [1.0, 0.8, 0.6]
+    ellipsoid = TriMesh(v, sphere.faces)
+    ident = np.arange(len(v))
+    tree = cKDTree(v)
+    half_turn = tree.query(v * [-1, -1, 1])[1]  # rotation by pi about z: orientation-preserving
+    mirror = tree.query(v * [-1, 1, 1])[1]  # reflection in x
+    assert metrics.orientation_reversal(ident, ellipsoid, ellipsoid) == 0.0
+    assert metrics.orientation_reversal(half_turn, ellipsoid, ellipsoid) < 0.02
+    assert metrics.orientation_reversal(mirror, ellipsoid, ellipsoid) > 0.98
+    inward = TriMesh(v, sphere.faces[:, ::-1])  # inward-wound copies change nothing
+    assert metrics.orientation_reversal(ident, inward, ellipsoid) == 0.0
+    assert metrics.orientation_reversal(mirror, ellipsoid, inward) > 0.98
+    collapsed = np.zeros(len(v), dtype=int)  # every face maps to one vertex: nothing to judge
+    assert np.isnan(metrics.orientation_reversal(collapsed, ellipsoid, ellipsoid))
+    with pytest.raises(VolFMapsError, match="one entry per target vertex"):
+        metrics.orientation_reversal(ident[:-1], ellipsoid, ellipsoid)
+    with pytest.raises(VolFMapsError, match="vertex indices"):
+        metrics.orientation_reversal(ident + 1, ellipsoid, ellipsoid)

@@ -61,6 +61,24 @@ def test_surface_pipeline_with_paper_defaults_matches_the_reference_solver_on_fa
     r = match(pair["source"], pair["target"], opts)
     err = metrics.euclidean_error(r.surface_map, pair["gt"], pair["source"].vertices).mean()
     assert err < 1.1 * 0.0159
+    assert r.diagnostics["surface_orientation_reversed"] < 0.05  # measured 0.014
+
+
+def test_orientation_reversal_flags_the_partly_flipped_automatic_faust_map(pairs):
+    """No ground truth needed: the truth 0.0002, the automatic paper-default map (0.055 m, partly
+    flipped left/right) 0.51, the mirror image 0.97."""
+    from scipy.spatial import cKDTree
+
+    if "FAUST" not in pairs:
+        pytest.skip("FAUST pair not found")
+    pair = pairs["FAUST"]
+    source, target = pair["source"], pair["target"]
+    assert metrics.orientation_reversal(pair["gt"], source, target) < 0.01
+    mirrored = source.vertices * [-1, 1, 1] + [2 * source.vertices[:, 0].mean(), 0, 0]  # left <-> right
+    mirror_map = cKDTree(source.vertices).query(mirrored[pair["gt"]])[1]
+    assert metrics.orientation_reversal(mirror_map, source, target) > 0.9
+    auto = match(source, target, MatchOptions(space="surface"))
+    assert auto.diagnostics["surface_orientation_reversed"] > metrics.MIRRORED_SHARE
 
 
 def test_faust_r_automatic_volume_map_is_not_a_symmetric_flip(pairs):
@@ -104,4 +122,5 @@ def test_orientation_term_fixes_the_automatic_faust_map(pairs):
                   cache=cache)
         errs[weight] = metrics.euclidean_error(r.surface_map, pair["gt"], pair["source"].vertices).mean()
     assert errs[0.01] < 0.035
+    assert r.diagnostics["surface_orientation_reversed"] < metrics.MIRRORED_SHARE  # measured 0.081
     assert errs[0.01] < 0.7 * errs[0.0]

@@ -10,6 +10,7 @@ import numpy as np
 from bpy.props import BoolProperty, EnumProperty, StringProperty
 
 from ..core import match, tetrahedralize
+from ..core.metrics import MIRRORED_SHARE
 from ..core.pipeline import mesh_digest, tetrahedralize_key
 from ..core.transfer import weighted_lstsq
 from . import state
@@ -196,6 +197,7 @@ class _PairOperator(AsyncOperatorMixin):
             "fmap_orthogonality": d["fmap_orthogonality"],
             "fmap_laplacian_commutativity": d["fmap_laplacian_commutativity"],
             "flipped_tets": d.get("flipped_tets"), "flipped_fraction": d.get("flipped_fraction"),
+            "surface_orientation_reversed": d.get("surface_orientation_reversed"),
         })
 
 
@@ -208,6 +210,11 @@ class VOLFMAPS_OT_match(_PairOperator, bpy.types.Operator):
 
     def apply(self, context, payload, result, reused):
         d = result.diagnostics
+        reversed_share = d.get("surface_orientation_reversed")
+        if reversed_share is not None and reversed_share > MIRRORED_SHARE:
+            self.report({"WARNING"}, f"the map mirrors {reversed_share:.0%} of {payload['target']}'s surface "
+                                     "(a left/right flip): add landmarks, or set Initial map 40 and "
+                                     "Orientation term 0.01")
         self.report({"INFO"}, f"matched {payload['source']} -> {payload['target']} in "
                               f"{0.0 if reused else d['total_seconds']:.1f} s"
                               f"{' (cached)' if reused else ''}")

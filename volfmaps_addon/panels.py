@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import bpy
 
+from ..core.metrics import MIRRORED_SHARE
 from .operators import resolve_pair
 
 
@@ -69,9 +70,12 @@ class VIEW3D_PT_volfmaps(bpy.types.Panel):
                     box.label(text=f"{key}: {report[key]}")
             for stage, seconds in report.get("timings", {}).items():
                 box.label(text=f"{stage}: {seconds:.2f} s")
-            for key in ("fmap_orthogonality", "fmap_laplacian_commutativity", "flipped_fraction"):
+            for key in ("fmap_orthogonality", "fmap_laplacian_commutativity", "flipped_fraction",
+                        "surface_orientation_reversed"):
                 if report.get(key) is not None:
                     box.label(text=f"{key.replace('_', ' ')}: {report[key]:.3f}")
+            if (report.get("surface_orientation_reversed") or 0.0) > MIRRORED_SHARE:
+                box.label(text="Partly mirrored: add landmarks or the orientation term", icon="ERROR")
             if report.get("reused"):
                 box.label(text="reused the cached correspondence", icon="CHECKMARK")
             for name, info in report.get("tetrahedralize", {}).items():
