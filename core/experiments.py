@@ -359,6 +359,7 @@ def fig15(data: Path, quick: bool) -> dict:
                 row = {"pair": pair["name"], "basis": basis, "landmarks": 5 if use_lm else 0, "space": space,
                        "settings": "k_init 40, orientation 0.01" if settings else "paper defaults",
                        "mean_geodesic_error": float(err.mean()), "auc": metrics.auc(err),
+                       "orientation_reversed": r.diagnostics["surface_orientation_reversed"],
                        "seconds": r.diagnostics["total_seconds"]}
                 if pair["sym"] is not None:
                     mirror = float(metrics.geodesic_error(r.surface_map[sample], pair["sym"][sample], src).mean())
@@ -640,6 +641,13 @@ def discussion(name: str, result: dict) -> list[str]:
                         if np.isfinite(v) and np.isfinite(s):
                             lines.append(f"- {pair}, {basis}, {'5 landmarks' if lm else 'automatic'}, {setting}: "
                                          f"{v:.3f} / {s:.3f} ({'volume' if v > s else 'surface'} better)")
+        auto = [r for r in rows if r["landmarks"] == 0 and r.get("orientation_reversed") is not None]
+        if auto:
+            lines += ["", "Orientation reversal of the automatic maps (the share of the target surface the map "
+                      f"mirrors, computed without ground truth; above {metrics.MIRRORED_SHARE} the add-on warns), "
+                      "with their mean geodesic error:", ""]
+            lines += [f"- {r['pair']}, {r['space']}, {r['settings']}: {r['orientation_reversed']:.3f} "
+                      f"(error {r['mean_geodesic_error']:.3g})" for r in auto]
         lines += ["", "Why the volume loses on FAUST (measured, docs/matching.md): with an exact volumetric "
                   "map the boundary traces localise points about as well as the surface basis, but "
                   "ZoomOut in the volume does not refine a 20 x 20 map: the low volume eigenfunctions "

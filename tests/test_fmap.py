@@ -200,6 +200,9 @@ def test_surface_pipeline_on_a_split_surface_with_loose_and_degenerate_parts(bar
     err = metrics.geodesic_error(r.surface_map[:-1], truth[:-1], rest)
     clean_err = metrics.geodesic_error(clean.surface_map, np.arange(bent.n_vertices), rest)
     assert err.mean() < 0.025 and err.mean() < 1.2 * clean_err.mean()  # measured 0.0186 and 0.0188
+    cmh = match(rest, messy, MatchOptions(landmarks=np.column_stack([lm, first_copy[lm]]), basis="cmh", **opts))
+    assert metrics.geodesic_error(cmh.surface_map[:-1], truth[:-1], rest).mean() < 0.025
+    assert np.isfinite(cmh.diagnostics["fmap_orthogonality"])
     with pytest.raises(VolFMapsError, match="same vertex numbering"):
         match(rest, messy, MatchOptions(space="surface", correspondence="identity", n_eigen=60, k_final=40))
 
