@@ -29,7 +29,7 @@ from .fmap import (
 )
 from .gradients import gradient_operator, orientation_operator
 from .mesh import TetMesh, TriMesh
-from .metrics import orientation_reversal
+from .metrics import MIRRORED_SHARE, orientation_reversal
 from .pointmap import farthest_point_sampling, fmap_to_pointmap, pointmap_to_fmap, sample_cell_masses
 from .progress import CancelFlag, ProgressCallback, Reporter
 from .spectral_metrics import fmap_laplacian_commutativity, fmap_orthogonality
@@ -92,6 +92,13 @@ class MatchOptions:
         Eigenfunctions Orthoprods multiplies (40).
     transfer_volume : bool
         Also place the source tet mesh in the target (Alg. 1).
+    retry_mirrored : bool
+        With ``correspondence="auto"``: when the surface map looks mirrored
+        (``diagnostics["surface_orientation_reversed"]`` above :data:`core.metrics.MIRRORED_SHARE`),
+        match again with ``k_init`` at least 40 and the orientation term (0.01 unless set) on the
+        same tets and bases, and keep the less mirrored result (``diagnostics["mirrored_retry"]``
+        says what happened). Off by default: the paper has no such step. FAUST 089 -> 090 surface:
+        0.055 m -> 0.020 m.
     """
 
     correspondence: str = "auto"
@@ -114,6 +121,7 @@ class MatchOptions:
     mass: str = "lumped"
     orthoprods_k: int = 40
     transfer_volume: bool = True
+    retry_mirrored: bool = False
 
     def to_dict(self) -> dict:
         """Every option as JSON-ready values (landmarks as a list, weights as a dict)."""
@@ -338,6 +346,43 @@ def match(
     MatchResult
     """
     options = (options or MatchOptions()).validated()
+    if not (options.retry_mirrored and options.correspondence == "auto"):
+        return _match_once(source, target, options, progress, cancel, cache)
+    cache = {} if cache is None else cache  # the retry must see the same tet meshes
+    first = _match_once(source, target, options, progress, cancel, cache)
+    first_share = first.diagnostics["surface_orientation_reversed"]
+    retry_options = replace(options, k_init=min(max(options.k_init, 40), options.k_final, options.n_eigen),
+                            orientation_weight=options.orientation_weight or 0.01, retry_mirrored=False)
+    unchanged = (retry_options.k_init, retry_options.orientation_weight) == (options.k_init, options.orientation_weight)
+    if not first_share > MIRRORED_SHARE or unchanged:
+        first.diagnostics["mirrored_retry"] = {"first_reversed": first_share, "retried": False}
+        return first
+
+    def retry_progress(fraction: float, message: str) -> None:
+        if progress is not None:
+            progress(fraction, f"map looked mirrored, retrying: {message}")
+
+    second = _match_once(source, target, retry_options, retry_progress, cancel, cache)
+    second_share = second.diagnostics["surface_orientation_reversed"]
+    kept = second if second_share < first_share else first
+    kept.diagnostics["mirrored_retry"] = {
+        "first_reversed": first_share, "retried": True, "retry_reversed": second_share,
+        "kept": "retry" if kept is second else "first",
+        "retry_k_init": retry_options.k_init, "retry_orientation_weight": retry_options.orientation_weight,
+    }
+    kept.diagnostics["total_seconds"] = round(first.diagnostics["total_seconds"]
+                                              + second.diagnostics["total_seconds"], 3)
+    return kept
+
+
+def _match_once(
+    source: TriMesh | TetMesh,
+    target: TriMesh | TetMesh,
+    options: MatchOptions,
+    progress: ProgressCallback | None,
+    cancel: CancelFlag,
+    cache: dict | None,
+) -> MatchResult:
     report = Reporter(progress, cancel)
     hits: list = []
     timings: dict[str, float] = {}

@@ -216,6 +216,10 @@ def test_show_correspondence_and_retopologize(scene, ext):
 def test_surface_matching_writes_no_tets_and_refuses_volume_transfer(scene, ext):
     src, tgt = pair(scene, deform=False)
     scene.volfmaps.space = "surface"
+    assert scene.volfmaps.match_options().space == "surface"
+    assert scene.volfmaps.match_options().retry_mirrored  # the add-on retries mirrored automatic maps
+    scene.volfmaps.retry_mirrored = False
+    assert not scene.volfmaps.match_options().retry_mirrored
     n_objects = len(bpy.data.objects)
     assert bpy.ops.volfmaps.show_correspondence() == {"FINISHED"}
     assert len(bpy.data.objects) == n_objects  # no tet objects: the surface pipeline never tetrahedralises

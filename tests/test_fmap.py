@@ -142,6 +142,12 @@ def test_orientation_term_cures_the_cactus_left_right_flip(cactus):
     assert tuned_err < 0.05 and tuned_err < 0.3 * paper_err  # measured 0.024
     assert metrics.flipped_tets(tuned.transferred_volume, a) < 9.72  # the paper's Table 3 ZoomOut average
     assert metrics.coverage(tuned.volume_map, a) > 0.9  # measured 95.8%
+    # the mirrored-map check finds the flip without ground truth and retries with those settings
+    assert paper.diagnostics["surface_orientation_reversed"] > metrics.MIRRORED_SHARE  # measured 0.35
+    retried = match(a, b, MatchOptions(retry_mirrored=True), cache=cache)
+    retry = retried.diagnostics["mirrored_retry"]
+    assert retry["retried"] and retry["kept"] == "retry" and retry["retry_k_init"] == 40
+    assert np.array_equal(retried.volume_map, tuned.volume_map)
 
 
 def test_signal_and_label_transfer(bar_pair):
@@ -209,8 +215,10 @@ def test_surface_pipeline_on_a_split_surface_with_loose_and_degenerate_parts(bar
 
 def test_match_identity_fast_zoomout_and_determinism(bar_pair):
     rest, bent = bar_pair
-    opts = MatchOptions(correspondence="identity", n_eigen=60, k_final=40, zoomout="fast", fast_samples=300)
+    opts = MatchOptions(correspondence="identity", n_eigen=60, k_final=40, zoomout="fast", fast_samples=300,
+                        retry_mirrored=True)  # only automatic maps are retried
     r1, r2 = match(rest, bent, opts), match(rest, bent, opts)
+    assert "mirrored_retry" not in r1.diagnostics
     assert np.array_equal(r1.surface_map, r2.surface_map) and np.array_equal(r1.C, r2.C)
     err = metrics.geodesic_error(r1.volume_map, np.arange(bent.n_vertices), rest)
     assert err.mean() < 0.02

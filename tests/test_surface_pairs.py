@@ -77,8 +77,13 @@ def test_orientation_reversal_flags_the_partly_flipped_automatic_faust_map(pairs
     mirrored = source.vertices * [-1, 1, 1] + [2 * source.vertices[:, 0].mean(), 0, 0]  # left <-> right
     mirror_map = cKDTree(source.vertices).query(mirrored[pair["gt"]])[1]
     assert metrics.orientation_reversal(mirror_map, source, target) > 0.9
-    auto = match(source, target, MatchOptions(space="surface"))
+    cache: dict = {}
+    auto = match(source, target, MatchOptions(space="surface"), cache=cache)
     assert auto.diagnostics["surface_orientation_reversed"] > metrics.MIRRORED_SHARE
+    retried = match(source, target, MatchOptions(space="surface", retry_mirrored=True), cache=cache)
+    assert retried.diagnostics["mirrored_retry"]["kept"] == "retry"
+    err = metrics.euclidean_error(retried.surface_map, pair["gt"], source.vertices).mean()
+    assert err < 0.035  # measured 0.0203, from 0.0552 without the retry
 
 
 def test_faust_r_automatic_volume_map_is_not_a_symmetric_flip(pairs):

@@ -76,6 +76,9 @@ def _parser() -> argparse.ArgumentParser:
         m.add_argument("--k-init", type=int, default=20, help="initial functional-map size (default: 20)")
         m.add_argument("--orientation-weight", type=float, default=0.0,
                        help="weight of the orientation-preserving term (default: 0)")
+        m.add_argument("--no-retry-mirrored", action="store_true",
+                       help="keep an automatic map even when it looks mirrored (default: retry it with a 40 "
+                            "initial map and the orientation term)")
         m.add_argument("--k-final", type=int, default=120, help="functional-map size after ZoomOut (default: 120)")
         m.add_argument("--zoomout", choices=["full", "fast"], default="full",
                        help="full-resolution ZoomOut or fast ZoomOut on samples (default: full)")
@@ -142,6 +145,7 @@ def main(argv: list[str] | None = None) -> int:
             settings.k_final = args.k_final
             settings.zoomout = args.zoomout
             settings.space = args.space
+            settings.retry_mirrored = not args.no_retry_mirrored
             _run(bpy.ops.volfmaps.match)
             if args.space == "volume":
                 _run(bpy.ops.volfmaps.transfer_volume)

@@ -198,6 +198,7 @@ class _PairOperator(AsyncOperatorMixin):
             "fmap_laplacian_commutativity": d["fmap_laplacian_commutativity"],
             "flipped_tets": d.get("flipped_tets"), "flipped_fraction": d.get("flipped_fraction"),
             "surface_orientation_reversed": d.get("surface_orientation_reversed"),
+            "mirrored_retry": d.get("mirrored_retry"),
         })
 
 
@@ -210,6 +211,10 @@ class VOLFMAPS_OT_match(_PairOperator, bpy.types.Operator):
 
     def apply(self, context, payload, result, reused):
         d = result.diagnostics
+        retry = d.get("mirrored_retry") or {}
+        if retry.get("retried"):
+            self.report({"INFO"}, f"the first map mirrored {retry['first_reversed']:.0%} of the surface; kept the "
+                                  f"{'retry' if retry['kept'] == 'retry' else 'first map'}")
         reversed_share = d.get("surface_orientation_reversed")
         if reversed_share is not None and reversed_share > MIRRORED_SHARE:
             self.report({"WARNING"}, f"the map mirrors {reversed_share:.0%} of {payload['target']}'s surface "

@@ -43,6 +43,7 @@ class VIEW3D_PT_volfmaps(bpy.types.Panel):
         box.prop(settings, "k_init")
         if settings.correspondence == "auto":
             box.prop(settings, "orientation_weight")
+            box.prop(settings, "retry_mirrored")
         box.prop(settings, "correspondence")
         if settings.correspondence == "landmarks":
             box.prop(settings, "landmark_prefix")

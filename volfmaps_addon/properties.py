@@ -97,6 +97,12 @@ class VolFMapsSettings(bpy.types.PropertyGroup):
         description="Weight of the term that keeps maps from mirroring left and right (0: the paper's energy; "
                     "0.01 with a 40 initial map helps automatic matching)",
     )
+    retry_mirrored: BoolProperty(
+        name="Retry mirrored maps", default=True,
+        description="When an automatic map mirrors more than a quarter of the target (a left/right flip), "
+                    "match again with a 40 initial map and the orientation term, and keep the less mirrored "
+                    "map (not in the paper; core's default is off)",
+    )
     cache_directory: StringProperty(
         name="Keep tet meshes in", default="", subtype="DIR_PATH",
         description="Folder where tetrahedralisations and eigenbases are kept between sessions, so a match "
@@ -121,6 +127,7 @@ class VolFMapsSettings(bpy.types.PropertyGroup):
             k_final=min(self.k_final, self.n_eigen),
             zoomout=self.zoomout,
             space=self.space,
+            retry_mirrored=self.retry_mirrored,
             preset=self.preset,
             edge_length_fac=self.edge_length_fac(),
         )
