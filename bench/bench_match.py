@@ -38,6 +38,8 @@ def faust_case(space: str, zoom: str) -> dict:
     gt = np.arange(tgt.n_vertices)
     return {
         "case": f"FAUST 089->090 {space}, {zoom} ZoomOut",
+        "space": space,
+        "zoomout": zoom,
         "vertices": r.diagnostics["sizes"]["target_" + ("tet_vertices" if space == "volume" else "surface_vertices")],
         "mean_euclidean_m": float(metrics.euclidean_error(r.surface_map, gt, src.vertices).mean()),
         "mean_geodesic": float(metrics.geodesic_error(r.surface_map, gt, src).mean()),
@@ -88,8 +90,7 @@ def main() -> None:
     cols = ["case", "vertices", "mean_euclidean_m", "mean_geodesic", "t_tetrahedralize", "t_eigenbasis",
             "t_initial_map", "t_zoomout", "t_pointmaps", "t_transfer_volume", "total_s", "peak_rss_mb", "error"]
     print_table(rows, cols)
-    faust = {r["case"].rsplit(", ", 1)[1].split()[0]: r
-             for r in rows if r.get("case", "").startswith("FAUST 089->090 surface")}
+    faust = {r["zoomout"]: r for r in rows if r.get("space") == "surface"}
     for full, fast in ((faust.get("full"), faust.get("fast")), (bar["full"], bar["fast"])):
         if full and fast and "t_zoomout" in full and "t_zoomout" in fast:
             ratio = full["t_zoomout"] / max(fast["t_zoomout"], 1e-9)

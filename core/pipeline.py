@@ -30,6 +30,7 @@ from .fmap import (
 from .gradients import gradient_operator, orientation_operator
 from .mesh import TetMesh, TriMesh
 from .metrics import MIRRORED_SHARE, orientation_reversal
+from .operators import surface_mass
 from .pointmap import farthest_point_sampling, fmap_to_pointmap, pointmap_to_fmap, sample_cell_masses
 from .progress import CancelFlag, ProgressCallback, Reporter
 from .spectral_metrics import fmap_laplacian_commutativity, fmap_orthogonality
@@ -268,12 +269,6 @@ def surface_domain(surface: TriMesh) -> tuple[TriMesh, SurfaceEmbedding | None]:
     )
 
 
-def _vertex_areas(surface: TriMesh) -> np.ndarray:
-    """(n,) float ndarray: a third of the incident face areas (0 for loose vertices), without checks."""
-    areas = np.repeat(surface.face_areas / 3.0, 3)
-    return np.bincount(surface.faces.ravel(), weights=areas, minlength=surface.n_vertices)
-
-
 def _landmark_vertices(embedding: SurfaceEmbedding | None, surface_ids: np.ndarray) -> np.ndarray:
     if embedding is None:
         return surface_ids
@@ -401,28 +396,28 @@ def _match_once(
         raise VolFMapsError("give two surfaces or two tet meshes, not one of each")
 
     # 1. volumes and the surfaces maps are reported on
+    tets: list = [None, None]
+    embeddings: list = [None, None]
     if isinstance(source, TetMesh):
         tets = [source.oriented(), target.oriented()]
         surfaces = [t.boundary.surface for t in tets]
-        embeddings = [embed_surface(s, t) for s, t in zip(surfaces, tets)]
+        if options.space == "volume":
+            embeddings = [embed_surface(s, t) for s, t in zip(surfaces, tets)]
     else:
         surfaces = [source, target]
         if options.space == "volume":
-            tets, embeddings = [], []
             for i, s in enumerate(surfaces):
                 sub = report.sub(0.15 * i, 0.15 * (i + 1))
                 key = tetrahedralize_key(s, options.preset, options.edge_length_fac)
-                t, e = _cached(cache, key, hits,
-                               lambda s=s, sub=sub: tetrahedralize(s, options.preset, progress=sub,
-                                                                   edge_length_fac=options.edge_length_fac))
-                tets.append(t)
-                embeddings.append(e)
-        else:
-            tets = [None, None]
-            cleaned = [surface_domain(s) for s in surfaces]
-            embeddings = [e for _, e in cleaned]
+                tets[i], embeddings[i] = _cached(
+                    cache, key, hits, lambda s=s, sub=sub: tetrahedralize(
+                        s, options.preset, progress=sub, edge_length_fac=options.edge_length_fac))
     lap("tetrahedralize")
-    domains = tets if options.space == "volume" else [d for d, _ in cleaned]
+    if options.space == "volume":
+        domains = tets
+    else:  # the surface LBO needs a welded surface without junk; the maps stay on the input vertices
+        cleaned = [surface_domain(s) for s in surfaces]
+        domains, embeddings = [d for d, _ in cleaned], [e for _, e in cleaned]
     if domains[0].n_components() != domains[1].n_components():
         raise VolFMapsError(
             f"the shapes have different numbers of connected components ({domains[0].n_components()} "
@@ -469,7 +464,7 @@ def _match_once(
         C0 = pointmap_to_fmap(np.arange(domains[1].n_vertices), bases[0].functions[:, :k0],
                               bases[1].functions[:, :k0], bases[1].mass)
     elif options.correspondence == "identity":  # same surfaces, different tet meshes: fit on them
-        weights = _vertex_areas(surfaces[1])
+        weights = surface_mass(surfaces[1].vertices, surfaces[1].faces).diagonal()  # no element checks
         C0 = weighted_lstsq(on_surface(1, bases[1].functions[:, :k0]),
                             on_surface(0, bases[0].functions[:, :k0]), weights)
     else:

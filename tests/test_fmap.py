@@ -219,6 +219,11 @@ def test_match_identity_fast_zoomout_and_determinism(bar_pair):
                         retry_mirrored=True)  # only automatic maps are retried
     r1, r2 = match(rest, bent, opts), match(rest, bent, opts)
     assert "mirrored_retry" not in r1.diagnostics
+    on_boundary = match(rest, bent, MatchOptions(space="surface", correspondence="identity", n_eigen=40, k_final=30))
+    assert on_boundary.volume_map is None and on_boundary.transferred_volume is None  # tet inputs, surface LBO
+    boundary = rest.boundary.surface
+    boundary_err = metrics.geodesic_error(on_boundary.surface_map, np.arange(boundary.n_vertices), boundary)
+    assert boundary_err.mean() < 0.02  # measured 0.006
     assert np.array_equal(r1.surface_map, r2.surface_map) and np.array_equal(r1.C, r2.C)
     err = metrics.geodesic_error(r1.volume_map, np.arange(bent.n_vertices), rest)
     assert err.mean() < 0.02
