@@ -1,6 +1,7 @@
 """The k smallest eigenpairs of the generalised problem ``S phi = lambda A phi``.
 
-Three methods, one contract (eigenvalues ascending, eigenvectors A-orthonormal, deterministic signs,
+Three methods, one contract (eigenvalues ascending, eigenvectors A-orthonormal, a canonical basis inside
+clusters of repeated eigenvalues and deterministic signs (:func:`canonicalize`),
 exact indicator functions for the null space of a mesh with several components):
 
 ``"dense"``
@@ -32,7 +33,7 @@ from scipy.sparse.csgraph import connected_components
 from .errors import SolverError
 from .progress import CancelFlag, ProgressCallback, Reporter
 
-__all__ = ["eigensolve", "EigenResult", "component_labels", "blas_threads"]
+__all__ = ["eigensolve", "EigenResult", "component_labels", "blas_threads", "canonicalize", "eigen_clusters"]
 
 DENSE_LIMIT = 2000
 
@@ -128,12 +129,72 @@ class _MassOps:
         return X / np.sqrt(np.einsum("ij,ij->j", X, self.apply(X)))
 
 
-def _sign_normalize(evecs: np.ndarray) -> np.ndarray:
-    """Flip each column so that its entry of largest magnitude is positive."""
-    idx = np.argmax(np.abs(evecs), axis=0)
-    signs = np.sign(evecs[idx, np.arange(evecs.shape[1])])
-    signs[signs == 0] = 1.0
-    return evecs * signs
+#: Eigenvalues closer than this (relative) form one cluster whose eigenvectors only span a subspace.
+CLUSTER_RTOL = 1e-5
+#: Seed of the fixed reference functions that pick the canonical vectors (see :func:`canonicalize`).
+REFERENCE_SEED = 20211
+
+
+def reference_functions(n: int, k: int) -> np.ndarray:
+    """(n, k) fixed pseudo-random functions, the same on every machine for the same n and k."""
+    return np.random.default_rng(REFERENCE_SEED).standard_normal((k, n)).T  # column j independent of k
+
+
+def eigen_clusters(evals: np.ndarray, rtol: float = CLUSTER_RTOL) -> list[np.ndarray]:
+    """Index groups of consecutive (ascending) eigenvalues closer than ``rtol`` relative to their size.
+
+    Parameters
+    ----------
+    evals : (k,) float ndarray
+        Ascending.
+    rtol : float
+
+    Returns
+    -------
+    list of int ndarrays
+        Each group's indices, in order; a simple eigenvalue is a group of one.
+    """
+    evals = np.asarray(evals, dtype=np.float64)
+    if evals.size == 0:
+        return []
+    scale = np.maximum(np.abs(evals[1:]), 1e-12 * max(float(np.abs(evals).max()), 1e-300))
+    breaks = np.flatnonzero(np.diff(evals) > rtol * scale) + 1
+    return np.split(np.arange(evals.size), breaks)
+
+
+def canonicalize(evals: np.ndarray, evecs: np.ndarray, mass: _MassOps, start: int = 0) -> np.ndarray:
+    """The canonical eigenvectors: in each cluster of near-equal eigenvalues, the A-orthonormal basis of
+    the cluster's subspace nearest to fixed reference functions (orthogonal Procrustes), which also
+    fixes every sign.
+
+    An eigen-solver returns any orthonormal basis of a repeated eigenvalue's eigenspace, and which one
+    depends on the BLAS kernels of the machine; signs of simple eigenvectors are arbitrary too. Rotating
+    each cluster to the fixed references makes the result a function of the subspaces alone (as long as
+    a cluster is not cut by ``k``), so the same mesh gives the same basis everywhere.
+
+    Parameters
+    ----------
+    evals : (k,) float ndarray
+    evecs : (n, k) float ndarray
+        A-orthonormal.
+    mass : _MassOps
+    start : int
+        Columns before it (the exact null space) are left as they are.
+
+    Returns
+    -------
+    (n, k) float ndarray
+    """
+    out = np.array(evecs)
+    n, k = evecs.shape
+    R = reference_functions(n, k)
+    for group in eigen_clusters(evals[start:]):
+        idx = group + start
+        V = out[:, idx]
+        M = V.T @ mass.apply(R[:, idx])
+        U, _, Wt = np.linalg.svd(M)
+        out[:, idx] = V @ (U @ Wt)
+    return out
 
 
 def _apply_null_space(
@@ -245,7 +306,7 @@ def eigensolve(
     order = np.argsort(evals, kind="stable")
     evals, evecs = evals[order], evecs[:, order]
     evals, evecs = _apply_null_space(evals, evecs, labels, n_comp, mass)
-    evecs = _sign_normalize(evecs)
+    evecs = canonicalize(evals, evecs, mass, start=min(n_comp, k))
     info.update(n_components=int(n_comp), sigma=float(sigma), threads=threads)
     report(1.0, "eigen-solve done")
     return EigenResult(np.ascontiguousarray(evals), np.ascontiguousarray(evecs), method, info)

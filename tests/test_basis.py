@@ -53,3 +53,31 @@ def test_boundary_trace_and_truncation(ball):
     assert b.truncated(4).size == 4
     with pytest.raises(VolFMapsError):
         b.truncated(11)
+
+
+def test_repeated_eigenvalues_give_the_same_basis_with_every_solver():
+    """A mirror-symmetric ball has 2-fold eigenvalues: solvers return any basis of their eigenspaces,
+    and the canonical rotation must make them agree (to round-off) whatever the solver and k."""
+    from core.eigen import eigen_clusters
+
+    ball = ball_tet_mesh(6)
+    dense = eigen_basis(ball, 30, method="dense")
+    assert max(len(g) for g in eigen_clusters(dense.evals)) >= 2  # the case this test is about
+    for other in (eigen_basis(ball, 30, method="lanczos"), eigen_basis(ball, 26, method="eigsh")):
+        k = other.size
+        assert np.abs(other.functions - dense.functions[:, :k]).max() < 1e-6
+    # the subspaces themselves are those of the eigen-solver: projections agree to round-off
+    raw = eigen_basis(ball, 30, method="eigsh")
+    proj = dense.functions.T @ (dense.mass @ raw.functions)
+    assert np.abs(np.abs(np.linalg.svd(proj[:26, :26])[1]) - 1).max() < 1e-8
+
+
+def test_signs_follow_the_fixed_reference_functions(ball):
+    """Signs are set by fixed reference functions, not by the largest entry: on a symmetric mesh two
+    entries of opposite sign tie for largest, and round-off then picks the sign (issue 14)."""
+    from core.eigen import reference_functions
+
+    lbo = eigen_basis(ball, 12)
+    R = reference_functions(ball.n_vertices, 12)
+    dots = np.einsum("ij,ij->j", lbo.functions[:, 1:], lbo.mass @ R[:, 1:])
+    assert (dots > 0).all()

@@ -99,12 +99,6 @@ def test_several_components_give_several_exact_zero_modes():
         assert np.allclose(res.evals[2:5], np.sort(single)[:3], rtol=1e-8)
 
 
-def test_sign_convention_largest_entry_positive():
-    basis = eigen_basis(ball_tet_mesh(6), 10)
-    f = basis.functions
-    assert (f[np.argmax(np.abs(f), axis=0), np.arange(10)] > 0).all()
-
-
 def test_bad_requests_raise_clear_errors():
     S, A = laplacian(box_tet_mesh(2))
     with pytest.raises(SolverError, match="k must be between 1 and 26"):
