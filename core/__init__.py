@@ -6,6 +6,7 @@ Public API (stable names other tools rely on):
 - tetrahedralisation: :func:`tetrahedralize` -> ``(TetMesh, SurfaceEmbedding)``
 - operators: :func:`laplacian` -> ``(stiffness, mass)``
 - bases: :func:`eigen_basis`, :func:`cmh_basis`, :func:`orthoprods_basis` -> :class:`Basis`
+- placed volumes: :func:`untangle` (no inverted tet), :func:`transfer_points` (points through the volume)
 - matching: :func:`match` with :class:`MatchOptions` -> :class:`MatchResult`; :class:`DiskCache`
   keeps tet meshes and bases between runs (fTetWild is not deterministic)
 - metrics: :mod:`core.metrics` (geodesic_error, coverage, continuity, dirichlet_energy, flipped_tets)
@@ -29,7 +30,9 @@ from .io import read_mesh, read_surface, read_volume, write_mesh
 from .mesh import Boundary, TetMesh, TriMesh
 from .operators import laplacian
 from .pipeline import MatchOptions, MatchResult, match
+from .placement import transfer_points
 from .tetrahedralize import PRESETS, SurfaceEmbedding, embed_surface, tet_quality, tetrahedralize
+from .untangle import untangle
 
 __version__ = "0.1.0"
 
@@ -65,5 +68,7 @@ __all__ = [
     "read_volume",
     "tet_quality",
     "tetrahedralize",
+    "transfer_points",
+    "untangle",
     "write_mesh",
 ]

@@ -31,10 +31,18 @@ from .gradients import gradient_operator, orientation_operator
 from .mesh import TetMesh, TriMesh
 from .metrics import MIRRORED_SHARE, orientation_reversal
 from .operators import surface_mass
+from .placement import boundary_positions, harmonic_interior, place_volume, volume_map_from_placement
 from .pointmap import farthest_point_sampling, fmap_to_pointmap, pointmap_to_fmap, sample_cell_masses
 from .progress import CancelFlag, ProgressCallback, Reporter
 from .spectral_metrics import fmap_laplacian_commutativity, fmap_orthogonality
-from .tetrahedralize import PRESETS, SurfaceEmbedding, check_edge_length_fac, embed_surface, tetrahedralize
+from .tetrahedralize import (
+    PRESETS,
+    SurfaceEmbedding,
+    check_edge_length_fac,
+    embed_surface,
+    locate_on_surface,
+    tetrahedralize,
+)
 from .transfer import connectivity_transfer, coordinate_extrapolation, weighted_lstsq
 
 __all__ = ["MatchOptions", "MatchResult", "match", "mesh_digest", "surface_domain", "tetrahedralize_key"]
@@ -42,7 +50,13 @@ __all__ = ["MatchOptions", "MatchResult", "match", "mesh_digest", "surface_domai
 
 @dataclass(frozen=True)
 class MatchOptions:
-    """Options of :func:`match`, with the paper's defaults (supplementary Sec. H).
+    """Options of :func:`match`. The defaults are the product's measured best (``docs/matching.md``);
+    :meth:`paper` gives the supplementary's Sec. H settings exactly.
+
+    By default the correspondence is computed on the surfaces (the more accurate evidence on every shared
+    pair with ground truth), automatic maps use a 40 x 40 initial map with the orientation term and are
+    matched again when they look mirrored, and the source's tet mesh is placed in the target from that
+    surface correspondence with no inverted tet (:mod:`core.placement`).
 
     Attributes
     ----------
@@ -54,13 +68,14 @@ class MatchOptions:
     basis : {"lbo", "cmh", "orthoprods"}
         Basis ZoomOut works in. CMH replaces the last 3 functions by the coordinates;
         Orthoprods uses ``orthoprods_k`` eigenfunctions and their products.
-    space : {"volume", "surface"}
-        Volumetric functional maps (the paper) or the same pipeline on the surface LBO.
+    space : {"surface", "volume"}
+        Where the correspondence is computed: on the surface LBO (default) or with volumetric functional
+        maps (the paper). The volume is placed in the target either way when ``transfer_volume``.
     n_eigen : int
         Eigenpairs computed per shape (descriptors are built on them): 200.
-    k_init : int
-        Size of the initial map: 20 (the paper). 40 is much better for volumes on FAUST; for
-        the surface pipeline it depends on the pair (``docs/matching.md``).
+    k_init : int or None
+        Size of the initial map. None (default): 40 for automatic maps, 20 with landmarks or identity
+        (measured best on FAUST); the paper uses 20.
     k_final : int
         Size after ZoomOut: 120.
     zoomout_step : int
@@ -74,8 +89,9 @@ class MatchOptions:
     descriptor_subsample : int
     weights : FmapEnergyWeights
         Energy weights (reference: 0.1 / 1 / 1e-3).
-    orientation_weight : float
-        Weight of the orientation-preserving term (0, the paper's energy, disables it). Its
+    orientation_weight : float or None
+        Weight of the orientation-preserving term (0, the paper's energy, disables it; None, the
+        default: 0.01 for automatic maps, 0 otherwise). Its
         operators are scaled to the descriptor-commutativity ones, so one weight fits surfaces and
         volumes. 0.01 with ``k_init=40`` more than halves the surface pipeline's automatic FAUST
         error; for the volume the gain depends on the tet mesh (``docs/matching.md``). With a
@@ -92,22 +108,30 @@ class MatchOptions:
     orthoprods_k : int
         Eigenfunctions Orthoprods multiplies (40).
     transfer_volume : bool
-        Also place the source tet mesh in the target (Alg. 1).
+        Also place the source tet mesh in the target.
+    placement : {"auto", "boundary", "alg1"}
+        How the volume is placed. ``"boundary"``: the source tets' boundary laid on the target surface
+        through the surface map, harmonic interior, then untangled (:func:`core.placement.place_volume`).
+        ``"alg1"``: the paper's Alg. 1 (``Phi_M C Phi_N^+ x_N``). ``"auto"`` (default): the exact Alg. 1
+        for identity on tet meshes, ``"boundary"`` otherwise.
+    untangle : bool
+        Remove every inverted tet of the placed volume (:func:`core.untangle.untangle`; default True).
+        ``diagnostics`` report the inverted tets before and after.
     retry_mirrored : bool
         With ``correspondence="auto"``: when the surface map looks mirrored
         (``diagnostics["surface_orientation_reversed"]`` above :data:`core.metrics.MIRRORED_SHARE`),
         match again with ``k_init`` at least 40 and the orientation term (0.01 unless set) on the
         same tets and bases, and keep the less mirrored result (``diagnostics["mirrored_retry"]``
-        says what happened). Off by default: the paper has no such step. FAUST 089 -> 090 surface:
+        says what happened). On by default; the paper has no such step. FAUST 089 -> 090 surface:
         0.055 m -> 0.020 m.
     """
 
     correspondence: str = "auto"
     landmarks: tuple | None = None
     basis: str = "lbo"
-    space: str = "volume"
+    space: str = "surface"
     n_eigen: int = 200
-    k_init: int = 20
+    k_init: int | None = None
     k_final: int = 120
     zoomout_step: int = 5
     zoomout: str = "full"
@@ -115,59 +139,100 @@ class MatchOptions:
     n_descriptors: int = 100
     descriptor_subsample: int = 10
     weights: FmapEnergyWeights = field(default_factory=FmapEnergyWeights)
-    orientation_weight: float = 0.0
+    orientation_weight: float | None = None
     icp_iterations: int = 0
     preset: str = "balanced"
     edge_length_fac: float | None = None
     mass: str = "lumped"
     orthoprods_k: int = 40
     transfer_volume: bool = True
-    retry_mirrored: bool = False
+    placement: str = "auto"
+    untangle: bool = True
+    retry_mirrored: bool = True
+
+    @classmethod
+    def paper(cls, **changes) -> MatchOptions:
+        """The supplementary's Sec. H settings: volumetric maps, 20 x 20 initial map from 200-eigenfunction
+        descriptors, ZoomOut to 120 in steps of 5, no orientation term, no retry, Alg. 1 placement with no
+        untangling. Keyword arguments override single fields (e.g. ``correspondence="landmarks"``)."""
+        base = cls(space="volume", k_init=20, orientation_weight=0.0, retry_mirrored=False, placement="alg1",
+                   untangle=False)
+        return replace(base, **changes)
 
     def to_dict(self) -> dict:
         """Every option as JSON-ready values (landmarks as a list, weights as a dict)."""
         return {f.name: _jsonable(getattr(self, f.name)) for f in fields(self)}
 
     def validated(self) -> MatchOptions:
-        """Check every option; return a copy with ``landmarks`` as an (m, 2) int array."""
+        """Check every option's type and range; return a copy with ``landmarks`` as an (m, 2) int array
+        and the automatic choices (``k_init``, ``orientation_weight`` of None) resolved."""
         choices = {
             "correspondence": ("auto", "identity", "landmarks"),
             "basis": ("lbo", "cmh", "orthoprods"),
             "space": ("volume", "surface"),
             "zoomout": ("full", "fast", "none"),
             "mass": ("lumped", "consistent"),
+            "placement": ("auto", "boundary", "alg1"),
         }
         for name, allowed in choices.items():
-            if getattr(self, name) not in allowed:
+            if not isinstance(getattr(self, name), str) or getattr(self, name) not in allowed:
                 raise VolFMapsError(f"options.{name} must be one of {allowed}, got {getattr(self, name)!r}")
-        if self.preset not in PRESETS:
+        if not isinstance(self.preset, str) or self.preset not in PRESETS:
             raise VolFMapsError(f"options.preset must be one of {sorted(PRESETS)}, got {self.preset!r}")
         if self.edge_length_fac is not None:
             try:
                 check_edge_length_fac(self.edge_length_fac)
             except VolFMapsError as exc:
                 raise VolFMapsError(f"options.{exc}") from None
-        for name in ("n_eigen", "k_init", "k_final", "zoomout_step", "fast_samples", "n_descriptors",
-                     "descriptor_subsample", "orthoprods_k"):
-            if int(getattr(self, name)) < 1:
-                raise VolFMapsError(f"options.{name} must be a positive integer")
-        if self.k_init < 2 or self.k_init > self.k_final:
-            raise VolFMapsError(f"need 2 <= k_init <= k_final, got {self.k_init} and {self.k_final}")
-        if self.basis == "lbo" and self.k_final > self.n_eigen:
+        automatic = self.correspondence == "auto"
+        resolved = {
+            "k_init": (40 if automatic else 20) if self.k_init is None else self.k_init,
+            "orientation_weight": (0.01 if automatic else 0.0) if self.orientation_weight is None
+            else self.orientation_weight,
+        }
+        for name in ("n_eigen", "k_final", "zoomout_step", "fast_samples", "n_descriptors",
+                     "descriptor_subsample", "orthoprods_k", "icp_iterations", "k_init"):
+            value = resolved.get(name, getattr(self, name))
+            if isinstance(value, bool) or not isinstance(value, (int, np.integer)):
+                raise VolFMapsError(f"options.{name} must be an integer, got {value!r}")
+            if value < (0 if name == "icp_iterations" else 1):
+                raise VolFMapsError(f"options.{name} must be a positive integer, got {value}")
+            resolved[name] = int(value)
+        for name in ("transfer_volume", "untangle", "retry_mirrored"):
+            if not isinstance(getattr(self, name), (bool, np.bool_)):
+                raise VolFMapsError(f"options.{name} must be True or False, got {getattr(self, name)!r}")
+        weight = resolved["orientation_weight"]
+        if isinstance(weight, bool) or not isinstance(weight, (int, float, np.floating, np.integer)) \
+                or not np.isfinite(weight) or weight < 0:
+            raise VolFMapsError(f"options.orientation_weight must be a finite number >= 0, got {weight!r}")
+        resolved["orientation_weight"] = float(weight)
+        if not isinstance(self.weights, FmapEnergyWeights):
+            raise VolFMapsError("options.weights must be a core.FmapEnergyWeights")
+        k_init, k_final, n_eigen = resolved["k_init"], resolved["k_final"], resolved["n_eigen"]
+        if k_init < 2 or k_init > k_final:
+            raise VolFMapsError(f"need 2 <= k_init <= k_final, got {k_init} and {k_final}")
+        if self.basis == "lbo" and k_final > n_eigen:
             raise VolFMapsError(
-                f"k_final={self.k_final} is larger than the basis (n_eigen={self.n_eigen}): "
-                "raise n_eigen or lower k_final"
+                f"k_final={k_final} is larger than the basis (n_eigen={n_eigen}): raise n_eigen or lower k_final"
             )
-        if self.k_init > self.n_eigen:
-            raise VolFMapsError(f"k_init={self.k_init} is larger than n_eigen={self.n_eigen}")
+        if k_init > n_eigen:
+            raise VolFMapsError(f"k_init={k_init} is larger than n_eigen={n_eigen}")
         lm = None
         if self.correspondence == "landmarks":
             if self.landmarks is None:
                 raise VolFMapsError("correspondence='landmarks' needs options.landmarks as (m, 2) pairs")
             lm = np.asarray(self.landmarks)
-            if lm.ndim != 2 or lm.shape[1] != 2 or len(lm) == 0 or not np.issubdtype(lm.dtype, np.integer):
-                raise VolFMapsError(f"options.landmarks must be (m, 2) integer pairs, got shape {lm.shape}")
-        return replace(self, landmarks=lm)
+            if lm.ndim != 2 or lm.shape[1] != 2 or len(lm) == 0:
+                raise VolFMapsError(f"options.landmarks must be (m, 2) vertex pairs, got shape {lm.shape}")
+            if not np.issubdtype(lm.dtype, np.integer):
+                if not np.issubdtype(lm.dtype, np.floating) or not np.isfinite(lm).all() \
+                        or not np.array_equal(lm, np.round(lm)):
+                    raise VolFMapsError("options.landmarks must be whole vertex ids (no NaN, no fractions)")
+                lm = lm.astype(np.int64)
+            lm = lm.astype(np.int64)
+            if len(np.unique(lm[:, 0])) != len(lm) or len(np.unique(lm[:, 1])) != len(lm):
+                raise VolFMapsError("options.landmarks pair a vertex twice: give each landmark vertex once")
+        return replace(self, landmarks=lm, **resolved)
 
 
 @dataclass(eq=False)
@@ -405,13 +470,15 @@ def _match_once(
             embeddings = [embed_surface(s, t) for s, t in zip(surfaces, tets)]
     else:
         surfaces = [source, target]
-        if options.space == "volume":
+        if options.space == "volume" or options.transfer_volume:
             for i, s in enumerate(surfaces):
                 sub = report.sub(0.15 * i, 0.15 * (i + 1))
                 key = tetrahedralize_key(s, options.preset, options.edge_length_fac)
-                tets[i], embeddings[i] = _cached(
+                tets[i], tet_embedding = _cached(
                     cache, key, hits, lambda s=s, sub=sub: tetrahedralize(
                         s, options.preset, progress=sub, edge_length_fac=options.edge_length_fac))
+                if options.space == "volume":
+                    embeddings[i] = tet_embedding
     lap("tetrahedralize")
     if options.space == "volume":
         domains = tets
@@ -459,7 +526,8 @@ def _match_once(
 
     # 3. initial map
     report(0.72, "initial functional map")
-    k0 = options.k_init
+    # a known identity needs no estimate: the exact map at the final size, no ZoomOut from a small one
+    k0 = k_final if options.correspondence == "identity" else options.k_init
     if options.correspondence == "identity" and identity_on is domains:
         C0 = pointmap_to_fmap(np.arange(domains[1].n_vertices), bases[0].functions[:, :k0],
                               bases[1].functions[:, :k0], bases[1].mass)
@@ -517,26 +585,46 @@ def _match_once(
         volume_map = full_map if full_map is not None else fmap_to_pointmap(C, phi[0], phi[1], report)
     lap("pointmaps")
 
-    # 6. Alg. 1: the source volume placed in the target
+    # 6. the source volume placed in the target
     transferred = extrapolated = None
     diagnostics: dict = {}
-    if options.space == "volume" and options.transfer_volume:
-        p2p_12 = fmap_to_pointmap(C.T, phi[1], phi[0], report)  # each source vertex -> target
-        C_nm = pointmap_to_fmap(p2p_12, phi[1], phi[0], bases[0].mass)
-        transferred = connectivity_transfer(tets[0], tets[1], bases[0], bases[1], C_nm)
-        # Alg. 2: the source boundary fitted to the target boundary positions it maps to
-        bnd0, bnd1 = tets[0].boundary.vertex_ids, tets[1].boundary.vertex_ids
-        boundary_map = fmap_to_pointmap(C.T, phi[1][bnd1], phi[0][bnd0], report)
-        extrapolated = coordinate_extrapolation(tets[0], bases[0],
-                                                tets[1].vertices[bnd1[boundary_map]])
+    if options.transfer_volume:
+        placement = options.placement
+        same_tets = (isinstance(source, TetMesh) and options.correspondence == "identity"
+                     and np.array_equal(tets[0].tets, tets[1].tets))
+        if placement == "auto":
+            placement = "alg1" if same_tets and options.space == "volume" else "boundary"
+        if placement == "alg1" and options.space != "volume":
+            raise VolFMapsError("placement='alg1' needs the volumetric map: use space='volume' or placement='boundary'")
+        if placement == "alg1":
+            if same_tets:  # the exact map, in the basis that transfers coordinates best (CMH)
+                cmh = [cmh_from_lbo(lbos[i], tets[i].vertices, min(k_final, lbos[i].size) - 3) for i in (0, 1)]
+                C_nm = pointmap_to_fmap(np.arange(tets[0].n_vertices), cmh[1].functions, cmh[0].functions,
+                                        cmh[0].mass)
+                transferred = connectivity_transfer(tets[0], tets[1], cmh[0], cmh[1], C_nm)
+            else:
+                p2p_12 = fmap_to_pointmap(C.T, phi[1], phi[0], report)  # each source vertex -> target
+                C_nm = pointmap_to_fmap(p2p_12, phi[1], phi[0], bases[0].mass)
+                transferred = connectivity_transfer(tets[0], tets[1], bases[0], bases[1], C_nm)
+            # Alg. 2: the source boundary fitted to the target boundary positions it maps to
+            bnd0, bnd1 = tets[0].boundary.vertex_ids, tets[1].boundary.vertex_ids
+            boundary_map = fmap_to_pointmap(C.T, phi[1][bnd1], phi[0][bnd0], report)
+            extrapolated = coordinate_extrapolation(tets[0], bases[0], tets[1].vertices[bnd1[boundary_map]])
+            diagnostics["extrapolation_flipped_tets"] = int((extrapolated.signed_volumes <= 0).sum())
+        transferred, placement_stats = _place_volume(
+            tets[0], surfaces, source_surface_map, transferred, options.untangle, lbos[0] if options.space == "volume"
+            else None, report.sub(0.92, 0.99))
         ratio = transferred.signed_volumes / tets[0].signed_volumes
         diagnostics.update(
+            placement=placement,
             flipped_tets=int((ratio <= 0).sum()),
             flipped_fraction=float((ratio <= 0).mean()),
             volume_ratio_min=float(ratio.min()),
             volume_ratio_max=float(ratio.max()),
-            extrapolation_flipped_tets=int((extrapolated.signed_volumes <= 0).sum()),
+            **placement_stats,
         )
+        if volume_map is None:  # each target tet vertex -> the source tet vertex placed nearest to it
+            volume_map = volume_map_from_placement(tets[1], transferred)
     lap("transfer_volume")
     k_lbo = min(k_final, lbos[0].size, lbos[1].size)
     C_lbo = C
@@ -587,6 +675,38 @@ def _match_once(
         extrapolated_volume=extrapolated,
         diagnostics=diagnostics,
     )
+
+
+def _place_volume(
+    source_tets: TetMesh,
+    surfaces: list,
+    source_surface_map: np.ndarray,
+    alg1: TetMesh | None,
+    untangle: bool,
+    source_lbo: Basis | None,
+    report: Reporter,
+) -> tuple[TetMesh, dict]:
+    """The source tets in the target: boundary on the target surface, no inverted tet (when ``untangle``).
+
+    With ``alg1`` (the paper's placement) its positions are the start and its boundary is projected onto
+    the target surface; otherwise the boundary goes through the surface map and the interior is harmonic.
+    """
+    ids = source_tets.boundary.vertex_ids
+    if alg1 is None:
+        positions = boundary_positions(source_tets.vertices[ids], surfaces[0], surfaces[1], source_surface_map)
+    elif untangle:
+        face, w, _ = locate_on_surface(alg1.vertices[ids], surfaces[1])
+        positions = np.einsum("mk,mkd->md", w, surfaces[1].vertices[surfaces[1].faces[face]])
+    else:
+        return alg1, {}
+    stiffness = None if source_lbo is None else source_lbo.stiffness
+    if not untangle:
+        return TetMesh(harmonic_interior(source_tets, ids, positions, stiffness), source_tets.tets), {}
+    placed, stats = place_volume(source_tets, ids, positions, None if alg1 is None else alg1.vertices, stiffness,
+                                 surface=surfaces[1], progress=report)
+    keys = ("inverted_before", "inverted_after", "freed_boundary", "boundary_shift_mean", "boundary_shift_max",
+            "outer_steps", "evaluations")
+    return placed, {"untangle": {k: stats[k] for k in keys if k in stats}}
 
 
 def _orientation_ops(mesh: TriMesh | TetMesh, lbo: Basis, descr: np.ndarray, k: int) -> list:
