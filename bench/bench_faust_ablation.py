@@ -94,7 +94,7 @@ def main() -> None:
                 if use_lm:
                     opts.update(correspondence="landmarks", landmarks=landmarks)
                 start = time.perf_counter()
-                r = core.match(source, target, core.MatchOptions(**opts), cache=cache)
+                r = core.match(source, target, core.MatchOptions.paper(**opts), cache=cache)
                 geo = metrics.geodesic_error(r.surface_map[sample], truth[sample], source)
                 eu = metrics.euclidean_error(r.surface_map, truth, source.vertices)
                 row = {"pair": pair, "variant": label, "landmarks": 5 if use_lm else 0, "space": space,

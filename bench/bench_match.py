@@ -32,7 +32,7 @@ def faust_case(space: str, zoom: str) -> dict:
     src = core.read_mesh(FAUST / "tr_reg_089.off")
     tgt = core.read_mesh(FAUST / "tr_reg_090.off")
     lm = farthest_point_sampling(tgt.vertices, 5)
-    opts = core.MatchOptions(space=space, correspondence="landmarks", landmarks=np.column_stack([lm, lm]),
+    opts = core.MatchOptions.paper(space=space, correspondence="landmarks", landmarks=np.column_stack([lm, lm]),
                              zoomout=zoom)
     r = core.match(src, tgt, opts)
     gt = np.arange(tgt.n_vertices)
@@ -56,7 +56,7 @@ def bar_case(resolution: tuple, zoom: str, samples: int) -> dict:
     from core.shapes import twisted_bar
 
     rest, bent = twisted_bar(tuple(resolution), length=4.0, twist=np.pi / 2, bend=np.pi / 3)
-    opts = core.MatchOptions(correspondence="identity", n_eigen=125, zoomout=zoom, fast_samples=samples,
+    opts = core.MatchOptions.paper(correspondence="identity", n_eigen=125, zoomout=zoom, fast_samples=samples,
                              transfer_volume=False)
     r = core.match(rest, bent, opts)
     sample = np.arange(0, bent.n_vertices, 97)  # geodesic error on every 97th vertex (Dijkstra cost)

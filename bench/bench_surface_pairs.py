@@ -39,7 +39,7 @@ def case(prefix: str, space: str, landmarks: bool, k_init: int, reverse: bool, o
     if landmarks:
         lm_t = covered[farthest_point_sampling(t.vertices[covered], 5)]
         opts.update(correspondence="landmarks", landmarks=np.column_stack([gt[lm_t], lm_t]))
-    r = core.match(s, t, core.MatchOptions(**opts))
+    r = core.match(s, t, core.MatchOptions.paper(**opts))
     sample = covered[:: max(1, len(covered) // 1500)]
     err = metrics.geodesic_error(r.surface_map[sample], gt[sample], s)
     out = {"pair": name, "space": space, "k_init": k_init, "orientation": orientation,

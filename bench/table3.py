@@ -42,7 +42,7 @@ def case(pair: str, variant: str, n_landmarks: int) -> dict:
     if n_landmarks:
         lm = farthest_point_sampling(a.boundary.surface.vertices, n_landmarks)
         opts.update(correspondence="landmarks", landmarks=np.column_stack([lm, lm]))
-    r = core.match(a, b, core.MatchOptions(**opts))
+    r = core.match(a, b, core.MatchOptions.paper(**opts))
     gt = np.arange(b.n_vertices)
     sample = np.arange(0, b.n_vertices, max(1, b.n_vertices // 2000))
     return {

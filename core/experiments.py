@@ -38,6 +38,9 @@ from .spectral_metrics import (
 from .transfer import connectivity_transfer, coordinate_extrapolation
 
 TABLE3_TUNED = "ZoomOut, k_init 40, orientation 0.01"
+#: The rows with core.MatchOptions() (the product's defaults); every other row uses MatchOptions.paper().
+PRODUCT = "product defaults"
+PRODUCT_SETTINGS: dict = {}  # a marker: compared by identity
 EXPERIMENTS = ("fig9", "fig10", "fig11", "fig12", "fig13", "table3", "fig15")
 
 
@@ -225,11 +228,14 @@ def table3(data: Path, quick: bool) -> dict:
     """Automatic volumetric matching: geodesic error, coverage, continuity, Dirichlet, flips."""
     from .pipeline import MatchOptions, match
 
-    variants = {"FMaps": dict(zoomout="none"), "ZoomOut": dict(zoomout="full"),
-                "ZoomOut Fast": dict(zoomout="fast"), "Orthoprods": dict(basis="orthoprods"),
-                TABLE3_TUNED: dict(zoomout="full", k_init=40, orientation_weight=0.01)}
+    paper = MatchOptions.paper
+    variants = {"FMaps": paper(zoomout="none"), "ZoomOut": paper(zoomout="full"),
+                "ZoomOut Fast": paper(zoomout="fast"), "Orthoprods": paper(basis="orthoprods"),
+                TABLE3_TUNED: paper(zoomout="full", k_init=40, orientation_weight=0.01),
+                PRODUCT: MatchOptions()}
     if quick:
-        variants = {"ZoomOut": dict(zoomout="full", n_eigen=40, k_final=30)}
+        variants = {"ZoomOut": paper(zoomout="full", n_eigen=40, k_final=30),
+                    PRODUCT: MatchOptions(n_eigen=40, k_final=30)}
     rows = []
     for name, a, b in volume_pairs(data, quick):
         a, b = _unit(a), _unit(b)
@@ -238,7 +244,7 @@ def table3(data: Path, quick: bool) -> dict:
             print(f"[table3] {name} ({a.n_vertices} vertices) {variant}", flush=True)
             start = time.perf_counter()
             try:
-                r = match(a, b, MatchOptions(**opts), cache=cache)
+                r = match(a, b, opts, cache=cache)
             except VolFMapsError as exc:
                 rows.append({"pair": name, "variant": variant, "error": str(exc)})
                 continue
@@ -259,7 +265,7 @@ def table3(data: Path, quick: bool) -> dict:
 
 
 def surface_pairs(data: Path, quick: bool, only: tuple[str, ...] = ("faust", "faust_r", "lion_cat")) -> list[dict]:
-    """Surface pairs with ground truth under ``data/surface``: FAUST, FAUST_r, lion/cat.
+    """Surface pairs with ground truth under ``data/surface``: FAUST, FAUST_r, lion/cat, TOSCA (``tosca_iso``).
 
     Each entry: ``name``, ``source``, ``target`` (TriMesh), ``gt`` (for each target vertex its true
     source vertex, -1 where unknown), ``sym`` (the left/right mirrored truth or None) and
@@ -271,12 +277,15 @@ def surface_pairs(data: Path, quick: bool, only: tuple[str, ...] = ("faust", "fa
     """
     root = data / "surface"
     pairs: list[dict] = []
-    for folder, load in (("faust", _faust_pair), ("faust_r", _faust_r_pair), ("lion_cat", _lion_cat_pair)):
-        pair = load(root / folder) if folder in only and (root / folder).is_dir() else None
-        if pair is not None:
-            pairs.append(pair)
-            if quick:  # the first layout found (FAUST when present); the rest is not read
-                break
+    loaders = (("faust", _faust_pair), ("faust_r", _faust_r_pair), ("lion_cat", _lion_cat_pair),
+               ("tosca_iso", _tosca_pairs))
+    for folder, load in loaders:
+        found = load(root / folder) if folder in only and (root / folder).is_dir() else None
+        found = [] if found is None else found if isinstance(found, list) else [found]
+        pairs.extend(found)
+        if quick and pairs:  # the first layout found (FAUST when present); the rest is not read
+            pairs = pairs[:1]
+            break
     if not pairs:
         raise VolFMapsError(f"no surface pairs with ground truth found under {root}")
     return pairs
@@ -302,18 +311,29 @@ def _faust_r_pair(faust_r: Path) -> dict | None:
         names = [p.stem for p in sorted((faust_r / "corres").glob("*.vts")) if ".sym" not in p.name][:2]
     if len(names) != 2:
         return None
-    s, t = read_mesh(faust_r / f"{names[0]}.off"), read_mesh(faust_r / f"{names[1]}.off")
-    va = np.loadtxt(faust_r / "corres" / f"{names[0]}.vts", dtype=np.int64) - 1
-    vb = np.loadtxt(faust_r / "corres" / f"{names[1]}.vts", dtype=np.int64) - 1
+    return _vts_pair(faust_r, names, f"FAUST_r {names[0][-3:]}->{names[1][-3:]}")
+
+
+def _tosca_pairs(tosca: Path) -> list[dict]:
+    """TOSCA animals in two poses: dog0 -> dog3 and horse0 -> horse5 (the issue's pairs) when present."""
+    found = [names for names in (["dog0", "dog3"], ["horse0", "horse5"])
+             if all((tosca / "corres" / f"{n}.vts").is_file() for n in names)]
+    return [_vts_pair(tosca, names, f"TOSCA {names[0]}->{names[1]}") for names in found]
+
+
+def _vts_pair(folder: Path, names: list[str], label: str) -> dict:
+    """A pair whose truth is two template correspondences: line k of A.vts <-> line k of B.vts (1-based)."""
+    s, t = read_mesh(folder / f"{names[0]}.off"), read_mesh(folder / f"{names[1]}.off")
+    va = np.loadtxt(folder / "corres" / f"{names[0]}.vts", dtype=np.int64) - 1
+    vb = np.loadtxt(folder / "corres" / f"{names[1]}.vts", dtype=np.int64) - 1
     gt = np.full(t.n_vertices, -1)
     gt[vb] = va
     sym = None
-    sym_file = faust_r / "corres" / f"{names[0]}.sym.vts"
+    sym_file = folder / "corres" / f"{names[0]}.sym.vts"
     if sym_file.is_file():
         sym = np.full(t.n_vertices, -1)
         sym[vb] = np.loadtxt(sym_file, dtype=np.int64) - 1
-    return dict(name=f"FAUST_r {names[0][-3:]}->{names[1][-3:]}", source=s, target=t, gt=gt,
-                sym=sym, covered=np.unique(vb))
+    return dict(name=label, source=s, target=t, gt=gt, sym=sym, covered=np.unique(vb))
 
 
 def _lion_cat_pair(lion_cat: Path) -> dict | None:
@@ -336,7 +356,7 @@ def fig15(data: Path, quick: bool) -> dict:
 
     tuned = dict(k_init=40, orientation_weight=0.01)  # docs/matching.md; not the paper's defaults
     variants = [("lbo", False, {}), ("lbo", True, {}), ("cmh", True, {}), ("orthoprods", True, {}),
-                ("lbo", False, tuned)]
+                ("lbo", False, tuned), ("lbo", False, PRODUCT_SETTINGS), ("lbo", True, PRODUCT_SETTINGS)]
     extra: dict = {}
     if quick:
         variants, extra = [("lbo", True, {})], dict(n_eigen=60, k_final=40, preset="draft")
@@ -348,16 +368,19 @@ def fig15(data: Path, quick: bool) -> dict:
         sample = covered[:: max(1, len(covered) // 1500)]
         for basis, use_lm, settings in variants:
             for space in ("surface", "volume"):
+                product = settings is PRODUCT_SETTINGS
                 opts = dict(space=space, basis=basis, transfer_volume=False, **extra, **settings)
                 if use_lm:
                     opts.update(correspondence="landmarks", landmarks=np.column_stack([gt[lm_t], lm_t]))
                 print(f"[fig15] {pair['name']} {space} {basis} {'5 landmarks' if use_lm else 'automatic'}"
-                      f"{' (tuned)' if settings else ''}", flush=True)
-                r = match(src, tgt, MatchOptions(**opts), cache=cache)
+                      f"{' (product defaults)' if product else ' (tuned)' if settings else ''}", flush=True)
+                options = MatchOptions(**opts) if product else MatchOptions.paper(**opts)
+                r = match(src, tgt, options, cache=cache)
                 err = metrics.geodesic_error(r.surface_map[sample], gt[sample], src)
                 t, f = metrics.cumulative_error_curve(err)
                 row = {"pair": pair["name"], "basis": basis, "landmarks": 5 if use_lm else 0, "space": space,
-                       "settings": "k_init 40, orientation 0.01" if settings else "paper defaults",
+                       "settings": PRODUCT if product else "k_init 40, orientation 0.01" if settings
+                       else "paper defaults",
                        "mean_geodesic_error": float(err.mean()), "auc": metrics.auc(err),
                        "orientation_reversed": r.diagnostics["surface_orientation_reversed"],
                        "seconds": r.diagnostics["total_seconds"]}
@@ -369,7 +392,8 @@ def fig15(data: Path, quick: bool) -> dict:
     return {"rows": rows,
             "caption": "Fig. 15: cumulative geodesic error (/ sqrt(area)), surface vs volume pipeline",
             "options": {f"{b} {'5 landmarks' if lm else 'automatic'}{' tuned' if st else ''}":
-                        MatchOptions(basis=b, transfer_volume=False, **extra, **st).to_dict()
+                        (MatchOptions(basis=b, transfer_volume=False, **extra) if st is PRODUCT_SETTINGS
+                         else MatchOptions.paper(basis=b, transfer_volume=False, **extra, **st)).to_dict()
                         for b, lm, st in variants}}
 
 

@@ -157,6 +157,8 @@ class MatchOptions:
         untangling. Keyword arguments override single fields (e.g. ``correspondence="landmarks"``)."""
         base = cls(space="volume", k_init=20, orientation_weight=0.0, retry_mirrored=False, placement="alg1",
                    untangle=False)
+        if changes.get("space") == "surface":  # the surface comparison of the paper places no volume
+            changes = {"transfer_volume": False, **changes}
         return replace(base, **changes)
 
     def to_dict(self) -> dict:

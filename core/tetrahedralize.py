@@ -12,7 +12,6 @@ from __future__ import annotations
 import os
 import sys
 import tempfile
-import threading
 import time
 import types
 from dataclasses import dataclass
@@ -49,7 +48,6 @@ _FTETWILD_KEYS = {
     "edge_length_fac", "edge_length_abs", "optimize", "simplify", "epsilon", "stop_energy",
     "coarsen", "num_threads", "num_opt_iter", "disable_filtering",
 }
-_LOCK = threading.Lock()
 
 #: The finest tet edge length accepted, relative to the bounding-box diagonal. The tet count grows
 #: as its inverse cube (FAUST: 2.6k tet vertices at 0.03, 10k at 0.012), and fTetWild cannot be
@@ -67,6 +65,46 @@ def check_edge_length_fac(value) -> None:
             f"bounding-box diagonal; balanced uses 0.03, fine 0.02), got {value!r}. Smaller values "
             "make hundreds of thousands of tets, and fTetWild cannot be interrupted"
         )
+
+
+#: Seconds between two looks at a running fTetWild child (progress, cancel).
+_POLL = 0.1
+_WORKER = os.path.join(os.path.dirname(os.path.abspath(__file__)), "_ftetwild_worker.py")
+
+
+def _run_ftetwild(vertices: np.ndarray, faces: np.ndarray, options: dict, report: Reporter):
+    """fTetWild in a child process (``_ftetwild_worker.py``): (V, T) arrays, or a clear error."""
+    import json
+    import subprocess
+
+    with tempfile.TemporaryDirectory(prefix="volfmaps_tetwild_") as scratch:
+        source, destination = os.path.join(scratch, "in.npz"), os.path.join(scratch, "out.npz")
+        np.savez(source, vertices=np.asarray(vertices, np.float64), faces=np.asarray(faces, np.int64),
+                 options=json.dumps({k: (v.item() if isinstance(v, np.generic) else v) for k, v in options.items()}))
+        env = dict(os.environ, PYTHONPATH=os.pathsep.join(p for p in sys.path if p))
+        proc = subprocess.Popen([sys.executable, _WORKER, source, destination], cwd=scratch, env=env,
+                                stdin=subprocess.DEVNULL, stdout=subprocess.DEVNULL, stderr=subprocess.PIPE)
+        try:
+            while proc.poll() is None:
+                try:
+                    proc.wait(_POLL)
+                except subprocess.TimeoutExpired:
+                    report.check()
+        except BaseException:  # cancelled (or interrupted): the child goes too
+            proc.kill()
+            proc.wait()
+            raise
+        stderr = proc.stderr.read().decode(errors="replace").strip() if proc.stderr else ""
+        if proc.returncode != 0 or not os.path.isfile(destination):
+            how = f"was killed by signal {-proc.returncode}" if proc.returncode < 0 else \
+                f"exited with code {proc.returncode}"
+            last = stderr.splitlines()[-1] if stderr else "no message"
+            raise TetrahedralizationError(
+                f"fTetWild {how} on this surface ({last}); nothing was changed. Try preset='fine', "
+                "a smaller epsilon, or repair the surface (close holes, remove degenerate faces)"
+            )
+        with np.load(destination) as out:
+            return out["vertices"], out["tets"]
 
 
 def _import_pytetwild():
@@ -324,8 +362,9 @@ def tetrahedralize(
         Parameter sets of :data:`PRESETS`; ``"balanced"`` meshes FAUST (6890 vertices) in a few
         seconds (``docs/tetrahedralization.md``).
     progress, cancel
-        See :mod:`core.progress`. fTetWild itself cannot be interrupted: cancel is honoured
-        before and after it.
+        See :mod:`core.progress`. fTetWild runs in a child process of this Python
+        (``core/_ftetwild_worker.py``): a crash there becomes a :class:`TetrahedralizationError`, and a
+        cancel ends the child within a tenth of a second.
     **ftetwild_options
         Override any fTetWild option: ``edge_length_fac``, ``edge_length_abs``, ``epsilon``,
         ``stop_energy``, ``num_opt_iter``, ``coarsen``, ``optimize``, ``simplify``,
@@ -363,25 +402,16 @@ def tetrahedralize(
         raise TetrahedralizationError(
             "the surface is flat (zero extent along an axis): it encloses no volume to tetrahedralise"
         )
-    pytetwild = _import_pytetwild()
-    report(0.05, "fTetWild: tetrahedralising (cannot be interrupted)")
+    _import_pytetwild()  # a clear error now if it is missing
+    # fTetWild sees the surface centred and scaled to a unit diagonal (a 1e-12-sized input crashed it)
+    lo, hi = clean.vertices.min(axis=0), clean.vertices.max(axis=0)
+    centre, size = 0.5 * (lo + hi), float(np.linalg.norm(hi - lo))
+    if "edge_length_abs" in options:
+        options["edge_length_abs"] = float(options["edge_length_abs"]) / size
+    report(0.05, "fTetWild: tetrahedralising (in a child process; cancel ends it)")
     start = time.perf_counter()
-    with _LOCK, tempfile.TemporaryDirectory(prefix="volfmaps_tetwild_") as scratch:
-        cwd = os.getcwd()
-        os.chdir(scratch)  # fTetWild writes a scratch file into the working directory
-        try:
-            V, T = pytetwild.tetrahedralize(
-                np.array(clean.vertices, dtype=np.float64, order="C"),
-                np.array(clean.faces, dtype=np.int32, order="C"),
-                quiet=True,
-                **options,
-            )
-        except Exception as exc:  # the C++ extension raises RuntimeError/ValueError
-            raise TetrahedralizationError(
-                f"fTetWild failed on this surface ({exc}); try preset='fine' or a smaller epsilon"
-            ) from None
-        finally:
-            os.chdir(cwd)
+    V, T = _run_ftetwild((clean.vertices - centre) / size, clean.faces, options, report)
+    V = V * size + centre
     elapsed = time.perf_counter() - start
     report(0.85, "checking the tet mesh")
     if T is None or len(T) == 0:

@@ -117,6 +117,7 @@ def untangle(
     anchor_weight: float = 1.0,
     max_outer: int = 60,
     max_inner: int = 400,
+    max_evaluations: int = 5000,
     relax_valid: bool = False,
     stats: dict | None = None,
 ) -> np.ndarray:
@@ -144,6 +145,9 @@ def untangle(
         distorting one tet to twice its size.
     max_outer, max_inner : int
         Outer (``eps``) steps and L-BFGS iterations per step.
+    max_evaluations : int
+        Energy evaluations allowed in all (each costs about 1.4 ms per 1000 tets); past them the best
+        positions so far are returned and ``stats["inverted_after"]`` says what is left.
     relax_valid : bool
         Also minimise the energy when no tet is inverted (an elastic relaxation towards the reference
         shapes); by default a valid mesh is returned unchanged.
@@ -259,8 +263,10 @@ def untangle(
     if free_ids.size and len(tets) and (info["inverted_before"] > 0 or relax_valid):
         for steps in range(1, max_outer + 1):
             E_prev = energy(x, eps)[0]
+            inner = max(1, min(max_inner, max_evaluations - evaluations[0]))
             res = opt.minimize(energy, x, args=(eps,), jac=True, method="L-BFGS-B",
-                               options={"maxiter": max_inner, "maxcor": 10, "gtol": 1e-7, "ftol": 1e-12})
+                               options={"maxiter": inner, "maxfun": inner + 20, "maxcor": 10, "gtol": 1e-7,
+                                        "ftol": 1e-12})
             x = res.x
             E = energy(x, eps)[0]
             Xfull = X.copy()
@@ -273,6 +279,8 @@ def untangle(
             mu = (1.0 - sigma) * float(_chi(eps, np.array([det_min]))[0])
             eps = 2.0 * np.sqrt(mu * (mu - det_min)) if det_min < mu else 1e-10
             if det_min > 0 and abs(E_prev - E) / E < 1e-5:
+                break
+            if evaluations[0] >= max_evaluations:
                 break
     out = X0.copy()
     if steps:

@@ -164,7 +164,41 @@ def test_transfer_volume_writes_point_cloud_and_tet_objects(scene, ext):
     pts.data.attributes["position"].data.foreach_get("vector", pos)
     centre = pos.reshape(-1, 3).mean(axis=0)
     assert np.allclose(centre, [3, 0, 0], atol=0.1)  # placed inside the target
-    assert "Src_in_Tgt_tets" in bpy.data.objects and "Src_in_Tgt_extrapolated_tets" in bpy.data.objects
+    flipped = np.zeros(n, dtype=bool)
+    pts.data.attributes["volfmaps_flipped"].data.foreach_get("value", flipped)
+    assert not flipped.any()  # untangled: no inverted tet
+    assert "Src_in_Tgt_tets" in bpy.data.objects
+    assert json.loads(scene.volfmaps.last_report)["flipped_tets"] == 0
+    # the paper's volumetric map and Alg. 1 / Alg. 2, raw
+    scene.volfmaps.space, scene.volfmaps.untangle = "volume", False
+    assert bpy.ops.volfmaps.transfer_volume() == {"FINISHED"}
+    assert scene.volfmaps.match_options().space == "volume"
+
+
+def test_transfer_objects_carries_selected_pieces_into_the_target(scene, ext):
+    src, tgt = pair(scene)
+    bpy.ops.mesh.primitive_uv_sphere_add(radius=0.2, location=(0.3, 0.0, 0.2))  # an "eye" inside the source
+    eye = bpy.context.active_object
+    eye.name = "Eye"
+    bpy.ops.object.empty_add(location=(0.0, 0.0, -0.3))  # a "joint"
+    joint = bpy.context.active_object
+    joint.name = "Joint"
+    before = np.array(eye.matrix_world), len(eye.data.vertices)
+    for o in scene.objects:
+        o.select_set(o in (eye, joint))
+    assert bpy.ops.volfmaps.transfer_objects() == {"FINISHED"}
+    moved_eye = bpy.data.objects["Eye_in_Tgt"]
+    co = np.zeros(len(moved_eye.data.vertices) * 3, dtype=np.float32)
+    moved_eye.data.vertices.foreach_get("co", co)
+    centre = co.reshape(-1, 3).mean(axis=0)
+    # the target is the source scaled by (1.3, 1, 0.8) and moved to x = 3: so is a point inside it
+    assert np.allclose(centre, [3 + 0.3 * 1.3, 0.0, 0.2 * 0.8], atol=0.06)
+    moved_joint = bpy.data.objects["Joint_in_Tgt"]
+    assert np.allclose(np.array(moved_joint.matrix_world.translation), [3.0, 0.0, -0.3 * 0.8], atol=0.06)
+    assert np.array_equal(np.array(eye.matrix_world), before[0]) and len(eye.data.vertices) == before[1]
+    for o in scene.objects:
+        o.select_set(False)
+    assert not bpy.ops.volfmaps.transfer_objects.poll()
 
 
 def test_transfer_attributes_colours_groups_and_uvs(scene, ext):
@@ -213,23 +247,22 @@ def test_show_correspondence_and_retopologize(scene, ext):
     assert np.allclose(co.reshape(-1, 3).mean(axis=0), [3, 0, 0], atol=0.05)
 
 
-def test_surface_matching_writes_no_tets_and_refuses_volume_transfer(scene, ext):
+def test_surface_matching_by_default_also_places_the_volume(scene, ext):
     src, tgt = pair(scene, deform=False)
-    scene.volfmaps.space = "surface"
-    assert scene.volfmaps.match_options().space == "surface"
-    assert scene.volfmaps.match_options().retry_mirrored  # the add-on retries mirrored automatic maps
+    assert scene.volfmaps.space == "surface"  # the product's default, as core's
+    options = scene.volfmaps.match_options()
+    assert options.space == "surface" and options.retry_mirrored and options.untangle
+    assert options.k_init is None and options.orientation_weight is None  # core's automatic choices
     scene.volfmaps.retry_mirrored = False
     assert not scene.volfmaps.match_options().retry_mirrored
     n_objects = len(bpy.data.objects)
     assert bpy.ops.volfmaps.show_correspondence() == {"FINISHED"}
-    assert len(bpy.data.objects) == n_objects  # no tet objects: the surface pipeline never tetrahedralises
+    assert len(bpy.data.objects) == n_objects  # colours only: no new objects
     sid = np.zeros(len(tgt.data.vertices), dtype=np.int32)
     tgt.data.attributes["volfmaps_source_vertex"].data.foreach_get("value", sid)
     assert np.array_equal(sid, np.arange(len(tgt.data.vertices)))  # same sphere, identity correspondence
-    assert json.loads(scene.volfmaps.last_report)["sizes"]["target_tet_vertices"] is None
-    assert not bpy.ops.volfmaps.transfer_volume.poll()
-    with pytest.raises(RuntimeError, match="Match on"):
-        bpy.ops.volfmaps.transfer_volume()
+    assert json.loads(scene.volfmaps.last_report)["sizes"]["target_tet_vertices"] > 0
+    assert bpy.ops.volfmaps.transfer_volume.poll()
     co = np.zeros(len(src.data.vertices) * 3, dtype=np.float32)
     src.data.vertices.foreach_get("co", co)
     src.data.attributes.new("height", "FLOAT", "POINT").data.foreach_set("value", co[2::3])
@@ -238,8 +271,6 @@ def test_surface_matching_writes_no_tets_and_refuses_volume_transfer(scene, ext)
     tgt.data.attributes["volfmaps_height"].data.foreach_get("value", out)
     assert np.abs(out - co[2::3]).mean() < 0.05  # the same sphere: the same heights, through the surface basis
     assert bpy.ops.volfmaps.retopologize() == {"FINISHED"}
-    scene.volfmaps.space = "volume"
-    assert bpy.ops.volfmaps.transfer_volume.poll()
 
 
 def test_undo_restores_the_scene(scene, ext):
@@ -335,7 +366,8 @@ def test_headless_command_on_generated_files(scene, ext, tmp_path):
     bpy.ops.wm.open_mainfile(filepath=str(out))
     assert "a_in_b_points" in bpy.data.objects and "volfmaps_correspondence" in bpy.data.objects["b"].data.attributes
     code = cli.main(["match", str(tmp_path / "a.obj"), str(tmp_path / "b.ply"), "--output", str(out),
-                     "--correspondence", "identity", "--n-eigen", "40", "--k-final", "30", "--space", "surface"])
+                     "--correspondence", "identity", "--n-eigen", "40", "--k-final", "30", "--space", "volume",
+                     "--no-volume"])
     assert code == 0
     bpy.ops.wm.open_mainfile(filepath=str(out))
     assert "a_in_b_points" not in bpy.data.objects

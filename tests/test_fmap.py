@@ -134,8 +134,8 @@ def test_orientation_term_cures_the_cactus_left_right_flip(cactus):
     truth = np.arange(b.n_vertices)  # same tets
     sample = np.arange(0, b.n_vertices, 5)
     cache: dict = {}
-    paper = match(a, b, MatchOptions(), cache=cache)
-    tuned = match(a, b, MatchOptions(k_init=40, orientation_weight=0.01), cache=cache)
+    paper = match(a, b, MatchOptions.paper(), cache=cache)
+    tuned = match(a, b, MatchOptions.paper(k_init=40, orientation_weight=0.01), cache=cache)
     paper_err = metrics.geodesic_error(paper.volume_map, truth, a, sample=sample).mean()
     tuned_err = metrics.geodesic_error(tuned.volume_map, truth, a, sample=sample).mean()
     assert paper_err > 0.1  # measured 0.143, 32% flipped tets
@@ -144,7 +144,7 @@ def test_orientation_term_cures_the_cactus_left_right_flip(cactus):
     assert metrics.coverage(tuned.volume_map, a) > 0.9  # measured 95.8%
     # the mirrored-map check finds the flip without ground truth and retries with those settings
     assert paper.diagnostics["surface_orientation_reversed"] > metrics.MIRRORED_SHARE  # measured 0.35
-    retried = match(a, b, MatchOptions(retry_mirrored=True), cache=cache)
+    retried = match(a, b, MatchOptions.paper(retry_mirrored=True), cache=cache)
     retry = retried.diagnostics["mirrored_retry"]
     assert retry["retried"] and retry["kept"] == "retry" and retry["retry_k_init"] == 40
     assert np.array_equal(retried.volume_map, tuned.volume_map)
@@ -168,7 +168,7 @@ def test_match_with_landmarks_finds_the_deformation(bar_pair, basis):
     rest, bent = bar_pair
     surf = rest.boundary.surface
     lm = farthest_point_sampling(surf.vertices, 6)
-    opts = MatchOptions(correspondence="landmarks", landmarks=np.column_stack([lm, lm]), n_eigen=60,
+    opts = MatchOptions.paper(correspondence="landmarks", landmarks=np.column_stack([lm, lm]), n_eigen=60,
                         k_final=40, basis=basis, orthoprods_k=10)
     r = match(rest, bent, opts)
     vol_err = metrics.geodesic_error(r.volume_map, np.arange(bent.n_vertices), rest)
@@ -200,26 +200,27 @@ def test_surface_pipeline_on_a_split_surface_with_loose_and_degenerate_parts(bar
     lm = farthest_point_sampling(rest.vertices, 6)
     first_copy = np.unique(bent.faces.ravel(), return_index=True)[1]
     opts = dict(space="surface", correspondence="landmarks", n_eigen=60, k_final=40)
-    clean = match(rest, bent, MatchOptions(landmarks=np.column_stack([lm, lm]), **opts))
-    r = match(rest, messy, MatchOptions(landmarks=np.column_stack([lm, first_copy[lm]]), **opts))
+    clean = match(rest, bent, MatchOptions.paper(landmarks=np.column_stack([lm, lm]), **opts))
+    r = match(rest, messy, MatchOptions.paper(landmarks=np.column_stack([lm, first_copy[lm]]), **opts))
     assert r.surface_map.shape == (messy.n_vertices,)
     err = metrics.geodesic_error(r.surface_map[:-1], truth[:-1], rest)
     clean_err = metrics.geodesic_error(clean.surface_map, np.arange(bent.n_vertices), rest)
     assert err.mean() < 0.025 and err.mean() < 1.2 * clean_err.mean()  # measured 0.0186 and 0.0188
-    cmh = match(rest, messy, MatchOptions(landmarks=np.column_stack([lm, first_copy[lm]]), basis="cmh", **opts))
+    cmh = match(rest, messy, MatchOptions.paper(landmarks=np.column_stack([lm, first_copy[lm]]), basis="cmh", **opts))
     assert metrics.geodesic_error(cmh.surface_map[:-1], truth[:-1], rest).mean() < 0.025
     assert np.isfinite(cmh.diagnostics["fmap_orthogonality"])
     with pytest.raises(VolFMapsError, match="same vertex numbering"):
-        match(rest, messy, MatchOptions(space="surface", correspondence="identity", n_eigen=60, k_final=40))
+        match(rest, messy, MatchOptions.paper(space="surface", correspondence="identity", n_eigen=60, k_final=40))
 
 
 def test_match_identity_fast_zoomout_and_determinism(bar_pair):
     rest, bent = bar_pair
-    opts = MatchOptions(correspondence="identity", n_eigen=60, k_final=40, zoomout="fast", fast_samples=300,
+    opts = MatchOptions.paper(correspondence="identity", n_eigen=60, k_final=40, zoomout="fast", fast_samples=300,
                         retry_mirrored=True)  # only automatic maps are retried
     r1, r2 = match(rest, bent, opts), match(rest, bent, opts)
     assert "mirrored_retry" not in r1.diagnostics
-    on_boundary = match(rest, bent, MatchOptions(space="surface", correspondence="identity", n_eigen=40, k_final=30))
+    on_boundary = match(rest, bent,
+                        MatchOptions.paper(space="surface", correspondence="identity", n_eigen=40, k_final=30))
     assert on_boundary.volume_map is None and on_boundary.transferred_volume is None  # tet inputs, surface LBO
     boundary = rest.boundary.surface
     boundary_err = metrics.geodesic_error(on_boundary.surface_map, np.arange(boundary.n_vertices), boundary)
@@ -243,7 +244,7 @@ def test_match_on_surfaces_through_tetrahedralisation():
     src = icosphere(3)
     tgt = icosphere(3)
     tgt = type(tgt)(tgt.vertices * [1.3, 1.0, 0.8], tgt.faces)
-    r = match(src, tgt, MatchOptions(correspondence="identity", n_eigen=40, k_final=30, preset="draft"))
+    r = match(src, tgt, MatchOptions.paper(correspondence="identity", n_eigen=40, k_final=30, preset="draft"))
     assert r.surface_map.shape == (tgt.n_vertices,)
     assert r.source_embedding is not None and r.transferred_volume.n_tets == r.source_tets.n_tets
     err = metrics.euclidean_error(r.surface_map, np.arange(tgt.n_vertices), src.vertices)
@@ -268,7 +269,7 @@ def test_match_on_surfaces_through_tetrahedralisation():
 def test_bad_options_are_rejected(bar_pair, opts, match_text):
     rest, bent = bar_pair
     with pytest.raises(VolFMapsError, match=match_text):
-        match(rest, bent, MatchOptions(**{"n_eigen": 60, "k_final": 40, **opts}))
+        match(rest, bent, MatchOptions.paper(**{"n_eigen": 60, "k_final": 40, **opts}))
 
 
 def test_shape_mismatches_are_rejected(bar_pair):
@@ -276,9 +277,9 @@ def test_shape_mismatches_are_rejected(bar_pair):
     two = TetMesh(np.vstack([bent.vertices, bent.vertices + 10]),
                   np.vstack([bent.tets, bent.tets + bent.n_vertices]))
     with pytest.raises(VolFMapsError, match="connected components"):
-        match(rest, two, MatchOptions(n_eigen=60, k_final=40))
+        match(rest, two, MatchOptions.paper(n_eigen=60, k_final=40))
     with pytest.raises(VolFMapsError, match="same vertex numbering"):
-        match(rest, ball_tet_mesh(6), MatchOptions(correspondence="identity", n_eigen=60, k_final=40))
+        match(rest, ball_tet_mesh(6), MatchOptions.paper(correspondence="identity", n_eigen=60, k_final=40))
     with pytest.raises(VolFMapsError, match="two surfaces or two tet meshes"):
         match(rest, rest.boundary.surface)
 
@@ -296,7 +297,7 @@ def test_cancel_stops_match_quickly(bar_pair):
 
     start = time.perf_counter()
     with pytest.raises(Cancelled):
-        match(rest, bent, MatchOptions(n_eigen=60, k_final=40), progress=progress,
+        match(rest, bent, MatchOptions.paper(n_eigen=60, k_final=40), progress=progress,
               cancel=lambda: len(calls) > 3)
     assert time.perf_counter() - start < 5.0
 
@@ -304,7 +305,7 @@ def test_cancel_stops_match_quickly(bar_pair):
 def test_cache_reuses_bases_and_gives_the_same_result(bar_pair):
     rest, bent = bar_pair
     cache = {}
-    opts = MatchOptions(correspondence="identity", n_eigen=60, k_final=40)
+    opts = MatchOptions.paper(correspondence="identity", n_eigen=60, k_final=40)
     first = match(rest, bent, opts, cache=cache)
     second = match(rest, bent, opts, cache=cache)
     assert first.diagnostics["cache_hits"] == [] and second.diagnostics["cache_hits"] == ["eigenbasis"] * 2
@@ -333,8 +334,8 @@ def test_fast_zoomout_is_as_accurate_as_full_zoomout(bar_pair):
     """Samples matched against the full source and weighted by cell masses: no quantisation bias."""
     rest, bent = bar_pair
     base = dict(correspondence="identity", n_eigen=60, k_final=40, transfer_volume=False)
-    full = match(rest, bent, MatchOptions(**base))
-    fast = match(rest, bent, MatchOptions(**base, zoomout="fast", fast_samples=400))
+    full = match(rest, bent, MatchOptions.paper(**base))
+    fast = match(rest, bent, MatchOptions.paper(**base, zoomout="fast", fast_samples=400))
     gt = np.arange(bent.n_vertices)
     err_full = metrics.geodesic_error(full.volume_map, gt, rest).mean()
     err_fast = metrics.geodesic_error(fast.volume_map, gt, rest).mean()
@@ -347,7 +348,7 @@ def test_disk_cache_makes_surface_matches_repeatable(tmp_path):
 
     src = icosphere(2)
     tgt = type(src)(src.vertices * [1.2, 1.0, 0.9], src.faces)
-    opts = MatchOptions(correspondence="identity", n_eigen=20, k_init=10, k_final=15, preset="draft")
+    opts = MatchOptions.paper(correspondence="identity", n_eigen=20, k_init=10, k_final=15, preset="draft")
     first = match(src, tgt, opts, cache=DiskCache(tmp_path / "cache"))
     again = match(src, tgt, opts, cache=DiskCache(tmp_path / "cache"))  # a new object: read from disk
     assert set(again.diagnostics["cache_hits"]) == {"tetrahedralize", "eigenbasis"}
@@ -362,7 +363,7 @@ def test_edge_length_override_refines_the_tet_mesh_and_keys_the_cache():
     cache: dict = {}
     sizes = {}
     for fac in (None, 0.025):
-        opts = MatchOptions(correspondence="identity", n_eigen=20, k_init=10, k_final=15, preset="draft",
+        opts = MatchOptions.paper(correspondence="identity", n_eigen=20, k_init=10, k_final=15, preset="draft",
                             edge_length_fac=fac, transfer_volume=False)
         r = match(src, tgt, opts, cache=cache)
         sizes[fac] = r.diagnostics["sizes"]["source_tet_vertices"]

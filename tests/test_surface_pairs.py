@@ -42,7 +42,7 @@ def test_faust_with_landmarks(pairs, space, limit):
     if "FAUST" not in pairs:
         pytest.skip("FAUST pair not found")
     pair = pairs["FAUST"]
-    opts = MatchOptions(space=space, k_init=40, correspondence="landmarks", landmarks=_landmarks(pair),
+    opts = MatchOptions.paper(space=space, k_init=40, correspondence="landmarks", landmarks=_landmarks(pair),
                         transfer_volume=False)
     r = match(pair["source"], pair["target"], opts)
     err = metrics.euclidean_error(r.surface_map, pair["gt"], pair["source"].vertices).mean()
@@ -57,7 +57,7 @@ def test_surface_pipeline_with_paper_defaults_matches_the_reference_solver_on_fa
         pytest.skip("FAUST pair not found")
     pair = pairs["FAUST"]
     assert pair["name"] == "FAUST 089->090"
-    opts = MatchOptions(space="surface", correspondence="landmarks", landmarks=_landmarks(pair))
+    opts = MatchOptions.paper(space="surface", correspondence="landmarks", landmarks=_landmarks(pair))
     r = match(pair["source"], pair["target"], opts)
     err = metrics.euclidean_error(r.surface_map, pair["gt"], pair["source"].vertices).mean()
     assert err < 1.1 * 0.0159
@@ -78,9 +78,9 @@ def test_orientation_reversal_flags_the_partly_flipped_automatic_faust_map(pairs
     mirror_map = cKDTree(source.vertices).query(mirrored[pair["gt"]])[1]
     assert metrics.orientation_reversal(mirror_map, source, target) > 0.9
     cache: dict = {}
-    auto = match(source, target, MatchOptions(space="surface"), cache=cache)
+    auto = match(source, target, MatchOptions.paper(space="surface"), cache=cache)
     assert auto.diagnostics["surface_orientation_reversed"] > metrics.MIRRORED_SHARE
-    retried = match(source, target, MatchOptions(space="surface", retry_mirrored=True), cache=cache)
+    retried = match(source, target, MatchOptions.paper(space="surface", retry_mirrored=True), cache=cache)
     assert retried.diagnostics["mirrored_retry"]["kept"] == "retry"
     err = metrics.euclidean_error(retried.surface_map, pair["gt"], source.vertices).mean()
     assert err < 0.035  # measured 0.0203, from 0.0552 without the retry
@@ -91,7 +91,7 @@ def test_faust_r_automatic_volume_map_is_not_a_symmetric_flip(pairs):
     if "FAUST_r" not in pairs:
         pytest.skip("FAUST_r pair not found")
     pair = pairs["FAUST_r"]
-    r = match(pair["source"], pair["target"], MatchOptions(transfer_volume=False))
+    r = match(pair["source"], pair["target"], MatchOptions.paper(transfer_volume=False))
     err, mirror = _errors(r, pair)
     assert err.mean() < 0.05
     assert mirror.mean() > 5 * err.mean()
@@ -103,11 +103,11 @@ def test_cat_to_lion_non_isometric(pairs):
         pytest.skip("cat/lion pair not found")
     pair = pairs["cat->lion"]
     cache: dict = {}
-    auto = match(pair["source"], pair["target"], MatchOptions(transfer_volume=False), cache=cache)
+    auto = match(pair["source"], pair["target"], MatchOptions.paper(transfer_volume=False), cache=cache)
     err_auto, _ = _errors(auto, pair)
     assert np.isfinite(err_auto).all()
     lm = match(pair["source"], pair["target"],
-               MatchOptions(correspondence="landmarks", landmarks=_landmarks(pair), transfer_volume=False),
+               MatchOptions.paper(correspondence="landmarks", landmarks=_landmarks(pair), transfer_volume=False),
                cache=cache)
     err_lm, _ = _errors(lm, pair)
     assert err_lm.mean() < 0.15
@@ -123,7 +123,7 @@ def test_orientation_term_fixes_the_automatic_faust_map(pairs):
     errs = {}
     for weight in (0.0, 0.01):
         r = match(pair["source"], pair["target"],
-                  MatchOptions(space="surface", k_init=40, orientation_weight=weight, transfer_volume=False),
+                  MatchOptions.paper(space="surface", k_init=40, orientation_weight=weight, transfer_volume=False),
                   cache=cache)
         errs[weight] = metrics.euclidean_error(r.surface_map, pair["gt"], pair["source"].vertices).mean()
     assert errs[0.01] < 0.035

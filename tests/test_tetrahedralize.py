@@ -116,3 +116,47 @@ def test_every_messy_surface_tetrahedralises_or_fails_clearly(name):
         return
     assert tets.n_tets > 0 and (tets.signed_volumes > 0).all()
     assert len(emb.face) == surface.n_vertices and np.isfinite(emb.distance).all()
+
+
+def _kill_ftetwild_child(stop):
+    import os
+    import signal
+    import time
+
+    while not stop.is_set():
+        for pid in filter(str.isdigit, os.listdir("/proc")):
+            try:
+                cmdline = open(f"/proc/{pid}/cmdline", "rb").read()
+            except OSError:
+                continue
+            if b"_ftetwild_worker.py" in cmdline:
+                os.kill(int(pid), signal.SIGKILL)
+                return
+        time.sleep(0.05)
+
+
+@pytest.mark.skipif(not __import__("os").path.isdir("/proc"), reason="needs /proc to find the child process")
+def test_a_killed_ftetwild_child_is_a_clear_error_not_a_crash():
+    """A native crash (here: the child killed mid-run) must come back as a TetrahedralizationError."""
+    import threading
+
+    sphere = icosphere(4)
+    stop = threading.Event()
+    killer = threading.Thread(target=_kill_ftetwild_child, args=(stop,))
+    killer.start()
+    try:
+        with pytest.raises(TetrahedralizationError, match="killed by signal 9"):
+            tetrahedralize(sphere, "fine", edge_length_fac=0.008)
+    finally:
+        stop.set()
+        killer.join()
+
+
+def test_tiny_and_huge_surfaces_are_normalised_before_ftetwild():
+    """A surface scaled to 1e-12 crashed fTetWild (segmentation fault); it now sees a unit-size copy."""
+    sphere = icosphere(3)
+    for scale in (1e-12, 1e9):
+        tets, emb = tetrahedralize(TriMesh(sphere.vertices * scale, sphere.faces), "draft")
+        radius = np.linalg.norm(tets.vertices, axis=1).max()
+        assert 0.9 * scale < radius < 1.1 * scale
+        assert emb.distance.max() < 0.05 * scale

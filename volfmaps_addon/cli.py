@@ -4,7 +4,7 @@ Subcommands:
 
 - ``tetrahedralize MESH --output OUT.blend [--report R.json] [--preset P]``
 - ``match SOURCE TARGET --output OUT.blend [--report R.json] [options]``: also writes the
-  transferred volume (not with ``--space surface``) and the correspondence colours
+  placed volume (unless ``--no-volume``) and the correspondence colours
 - ``transfer SOURCE TARGET --output OUT.blend [--attributes a,b]``: match, then transfer attributes
 
 MESH, SOURCE and TARGET are mesh files (.obj, .ply, .stl, .off, .mesh, ...) or ``file.blend:Object``.
@@ -63,9 +63,12 @@ def _parser() -> argparse.ArgumentParser:
                             ("transfer", "match, then transfer attributes onto the target")):
         m = sub.add_parser(name, help=help_text)
         common(m, pair=True)
-        m.add_argument("--space", choices=["volume", "surface"], default="volume",
-                       help="match with the volume Laplacian (the paper) or the surface one; surface "
-                            "matching writes no transferred volume (default: volume)")
+        m.add_argument("--space", choices=["surface", "volume"], default="surface",
+                       help="compute the correspondence with the surface Laplacian (default, the more accurate) "
+                            "or the volume one (the paper); the volume is placed either way")
+        m.add_argument("--no-volume", action="store_true", help="do not place the source's tets in the target")
+        m.add_argument("--no-untangle", action="store_true",
+                       help="keep the raw placed volume, inverted tets included (default: untangle it)")
         m.add_argument("--basis", choices=["lbo", "cmh", "orthoprods"], default="lbo",
                        help="function basis ZoomOut refines in (default: lbo)")
         m.add_argument("--correspondence", choices=["auto", "identity", "landmarks"], default="auto",
@@ -73,9 +76,11 @@ def _parser() -> argparse.ArgumentParser:
         m.add_argument("--landmark-prefix", default="landmark",
                        help="vertex-group prefix of landmark pairs (with --correspondence landmarks)")
         m.add_argument("--n-eigen", type=int, default=200, help="eigenfunctions per shape (default: 200)")
-        m.add_argument("--k-init", type=int, default=20, help="initial functional-map size (default: 20)")
-        m.add_argument("--orientation-weight", type=float, default=0.0,
-                       help="weight of the orientation-preserving term (default: 0)")
+        m.add_argument("--k-init", type=int, default=0,
+                       help="initial functional-map size (default 0: automatic, 40 without landmarks, 20 with)")
+        m.add_argument("--orientation-weight", type=float, default=-1.0,
+                       help="weight of the orientation-preserving term (default -1: automatic, 0.01 without "
+                            "landmarks, 0 with)")
         m.add_argument("--no-retry-mirrored", action="store_true",
                        help="keep an automatic map even when it looks mirrored (default: retry it with a 40 "
                             "initial map and the orientation term)")
@@ -146,8 +151,9 @@ def main(argv: list[str] | None = None) -> int:
             settings.zoomout = args.zoomout
             settings.space = args.space
             settings.retry_mirrored = not args.no_retry_mirrored
+            settings.untangle = not args.no_untangle
             _run(bpy.ops.volfmaps.match)
-            if args.space == "volume":
+            if not args.no_volume:
                 _run(bpy.ops.volfmaps.transfer_volume)
             _run(bpy.ops.volfmaps.show_correspondence)
             if args.command == "transfer":

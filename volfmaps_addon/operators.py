@@ -9,7 +9,7 @@ import bpy
 import numpy as np
 from bpy.props import BoolProperty, EnumProperty, StringProperty
 
-from ..core import match, tetrahedralize
+from ..core import match, tetrahedralize, transfer_points
 from ..core.metrics import MIRRORED_SHARE
 from ..core.pipeline import mesh_digest, tetrahedralize_key
 from ..core.transfer import weighted_lstsq
@@ -18,6 +18,7 @@ from .bridge import (
     PREFIX,
     BlenderInputError,
     check_mesh_object,
+    mesh_vertices,
     new_point_cloud,
     object_to_trimesh,
     set_attribute,
@@ -197,6 +198,7 @@ class _PairOperator(AsyncOperatorMixin):
             "fmap_orthogonality": d["fmap_orthogonality"],
             "fmap_laplacian_commutativity": d["fmap_laplacian_commutativity"],
             "flipped_tets": d.get("flipped_tets"), "flipped_fraction": d.get("flipped_fraction"),
+            "inverted_before_untangling": (d.get("untangle") or {}).get("inverted_before"),
             "surface_orientation_reversed": d.get("surface_orientation_reversed"),
             "mirrored_retry": d.get("mirrored_retry"),
         })
@@ -227,23 +229,22 @@ class VOLFMAPS_OT_match(_PairOperator, bpy.types.Operator):
 
 
 class VOLFMAPS_OT_transfer_volume(_PairOperator, bpy.types.Operator):
-    """Place the source's tet mesh inside the target (Alg. 1 and Alg. 2) as new objects"""
+    """Place the source's tet mesh inside the target, with no inverted tet, as new objects"""
 
     bl_idname = "volfmaps.transfer_volume"
     bl_label = "Transfer Volume"
     bl_options = {"REGISTER", "UNDO"}
 
-    @classmethod
-    def poll(cls, context):
-        if context.scene.volfmaps.space != "volume":
-            cls.poll_message_set("Transfer Volume needs the volumetric match: set 'Match on' to Volume")
-            return False
-        return super().poll(context)
-
     def apply(self, context, payload, result, reused):
         settings = context.scene.volfmaps
+        if result.transferred_volume is None:
+            self.report({"ERROR"}, "this match placed no volume: run Match again")
+            return {"CANCELLED"}
         base = f"{payload['source']}_in_{payload['target']}"
-        for label, vol in (("", result.transferred_volume), ("_extrapolated", result.extrapolated_volume)):
+        volumes = [("", result.transferred_volume)]
+        if result.extrapolated_volume is not None:
+            volumes.append(("_extrapolated", result.extrapolated_volume))
+        for label, vol in volumes:
             ratio = vol.signed_volumes / result.source_tets.signed_volumes
             per_vertex = np.full(vol.n_vertices, np.inf)
             np.minimum.at(per_vertex, vol.tets.ravel(), np.repeat(ratio, 4))
@@ -257,8 +258,10 @@ class VOLFMAPS_OT_transfer_volume(_PairOperator, bpy.types.Operator):
                 obj = tetmesh_to_object(base + label + "_tets", vol)
                 set_attribute(obj.data, PREFIX + "volume_ratio", np.repeat(ratio, 4), "FACE")
         d = result.diagnostics
-        self.report({"INFO"}, f"volume transferred: {d['flipped_tets']} flipped tets of "
-                              f"{result.source_tets.n_tets}")
+        before = (d.get("untangle") or {}).get("inverted_before")
+        self.report({"INFO"}, f"volume transferred: {d['flipped_tets']} inverted tets of {result.source_tets.n_tets}"
+                              + (f" ({before} before untangling)" if before is not None else "")
+                              + f", volume ratio {d['volume_ratio_min']:.2f}..{d['volume_ratio_max']:.2f}")
         return {"FINISHED"}
 
 
@@ -444,6 +447,65 @@ class VOLFMAPS_OT_retopologize(_PairOperator, bpy.types.Operator):
         return {"FINISHED"}
 
 
+class VOLFMAPS_OT_transfer_objects(_PairOperator, bpy.types.Operator):
+    """Carry the other selected objects (eyes, teeth, accessories, empties) from the source into the target
+    through the placed volume, as new objects"""
+
+    bl_idname = "volfmaps.transfer_objects"
+    bl_label = "Transfer Objects"
+    bl_options = {"REGISTER", "UNDO"}
+
+    @classmethod
+    def poll(cls, context):
+        if not super().poll(context):
+            return False
+        source, target = resolve_pair(context)
+        if not [o for o in context.selected_objects if o not in (source, target)]:
+            cls.poll_message_set("Also select the objects to carry (inside or near the source)")
+            return False
+        return True
+
+    def prepare(self, context):
+        payload = super().prepare(context)
+        source, target = resolve_pair(context)
+        carried = []
+        for obj in context.selected_objects:
+            if obj in (source, target):
+                continue
+            if obj.type == "MESH":
+                carried.append((obj.name, "MESH", mesh_vertices(obj)))
+            else:
+                carried.append((obj.name, obj.type, np.array(obj.matrix_world.translation)[None, :]))
+        payload["carried"] = carried
+        return payload
+
+    def apply(self, context, payload, result, reused):
+        if result.transferred_volume is None:
+            self.report({"ERROR"}, "this match placed no volume: run Match again")
+            return {"CANCELLED"}
+        made = []
+        for name, kind, points in payload["carried"]:
+            moved = transfer_points(result, points)
+            original = bpy.data.objects[name]
+            obj = original.copy()
+            obj.name = f"{name}_in_{payload['target']}"
+            if kind == "MESH":
+                obj.data = original.data.copy()  # UVs, groups and materials kept; the original untouched
+                obj.data.vertices.foreach_set("co", moved.astype(np.float32).ravel())
+                obj.data.update()
+                obj.matrix_world = ((1, 0, 0, 0), (0, 1, 0, 0), (0, 0, 1, 0), (0, 0, 0, 1))  # world positions
+                obj.parent = None
+            else:
+                obj.parent = None
+                m = obj.matrix_world.copy()
+                m.translation = moved[0]
+                obj.matrix_world = m
+            context.scene.collection.objects.link(obj)
+            made.append(obj.name)
+        self.report({"INFO"}, f"carried {len(made)} object(s) into {payload['target']}: {', '.join(made)}")
+        return {"FINISHED"}
+
+
 CLASSES = (
     VOLFMAPS_OT_tetrahedralize,
     VOLFMAPS_OT_match,
@@ -451,6 +513,7 @@ CLASSES = (
     VOLFMAPS_OT_transfer_attributes,
     VOLFMAPS_OT_show_correspondence,
     VOLFMAPS_OT_retopologize,
+    VOLFMAPS_OT_transfer_objects,
 )
 
 

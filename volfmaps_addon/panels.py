@@ -33,9 +33,9 @@ class VIEW3D_PT_volfmaps(bpy.types.Panel):
         box = layout.box()
         box.label(text="Method", icon="SETTINGS")
         box.prop(settings, "space")
-        if settings.space == "volume":
-            box.prop(settings, "preset")
-            box.prop(settings, "edge_length")
+        box.prop(settings, "preset")
+        box.prop(settings, "edge_length")
+        box.prop(settings, "untangle")
         box.prop(settings, "basis")
         row = box.row(align=True)
         row.prop(settings, "n_eigen")
@@ -58,6 +58,7 @@ class VIEW3D_PT_volfmaps(bpy.types.Panel):
         row.prop(settings, "output_points")
         row.prop(settings, "output_tets")
         box.operator("volfmaps.transfer_volume", icon="OUTLINER_OB_POINTCLOUD")
+        box.operator("volfmaps.transfer_objects", icon="OBJECT_DATA")
         box.operator("volfmaps.transfer_attributes", icon="GROUP_VCOL")
         box.operator("volfmaps.show_correspondence", icon="COLOR")
         box.operator("volfmaps.retopologize", icon="MOD_SHRINKWRAP")
@@ -72,7 +73,7 @@ class VIEW3D_PT_volfmaps(bpy.types.Panel):
             for stage, seconds in report.get("timings", {}).items():
                 box.label(text=f"{stage}: {seconds:.2f} s")
             for key in ("fmap_orthogonality", "fmap_laplacian_commutativity", "flipped_fraction",
-                        "surface_orientation_reversed"):
+                        "inverted_before_untangling", "surface_orientation_reversed"):
                 if report.get(key) is not None:
                     box.label(text=f"{key.replace('_', ' ')}: {report[key]:.3f}")
             if (report.get("surface_orientation_reversed") or 0.0) > MIRRORED_SHARE:

@@ -45,13 +45,11 @@ class VolFMapsSettings(bpy.types.PropertyGroup):
     space: EnumProperty(
         name="Match on",
         items=[
-            ("volume", "Volume", "Volumetric functional maps (the paper): also places the source's tets in the "
-                                 "target"),
-            ("surface", "Surface", "The same pipeline on the surface Laplacian: no tets and no volume transfer. "
-                                   "On near-isometric bodies (FAUST) its surface maps are 2-5x more accurate "
-                                   "(docs/matching.md)"),
+            ("surface", "Surface", "Correspondence from the surface Laplacian (default): 2-5x more accurate "
+                                   "than the volume on bodies (docs/matching.md); the volume is still placed"),
+            ("volume", "Volume", "Volumetric functional maps (the paper's method)"),
         ],
-        default="volume",
+        default="surface",
         description="Which Laplacian the correspondence is computed with",
     )
     basis: EnumProperty(
@@ -89,19 +87,24 @@ class VolFMapsSettings(bpy.types.PropertyGroup):
         default="full",
         description="Spectral refinement of the functional map",
     )
-    k_init: IntProperty(name="Initial map", default=20, min=2, max=200,
-                        description="Size of the initial functional map (the paper: 20; 40 is better for "
-                                    "volumes, see docs/matching.md)")
+    k_init: IntProperty(name="Initial map", default=0, min=0, max=200,
+                        description="Size of the initial functional map. 0: automatic (40 for automatic "
+                                    "matching, 20 with landmarks: the measured best on FAUST; the paper uses 20)")
     orientation_weight: FloatProperty(
-        name="Orientation term", default=0.0, min=0.0, max=10.0, precision=3,
-        description="Weight of the term that keeps maps from mirroring left and right (0: the paper's energy; "
-                    "0.01 with a 40 initial map helps automatic matching)",
+        name="Orientation term", default=-1.0, min=-1.0, max=10.0, precision=3,
+        description="Weight of the term that keeps maps from mirroring left and right. -1: automatic (0.01 "
+                    "for automatic matching, where it more than halves the FAUST error; 0 with landmarks)",
+    )
+    untangle: BoolProperty(
+        name="Untangle volume", default=True,
+        description="Remove every inverted tet of the placed volume (Garanzha et al. 2021); off: the raw "
+                    "placement, which folds 4-36% of the tets on bodies",
     )
     retry_mirrored: BoolProperty(
         name="Retry mirrored maps", default=True,
         description="When an automatic map mirrors more than a quarter of the target (a left/right flip), "
                     "match again with a 40 initial map and the orientation term, and keep the less mirrored "
-                    "map (not in the paper; core's default is off)",
+                    "map (not in the paper)",
     )
     cache_directory: StringProperty(
         name="Keep tet meshes in", default="", subtype="DIR_PATH",
@@ -122,8 +125,9 @@ class VolFMapsSettings(bpy.types.PropertyGroup):
             landmarks=landmarks,
             basis=self.basis,
             n_eigen=self.n_eigen,
-            k_init=min(self.k_init, self.k_final, self.n_eigen),
-            orientation_weight=self.orientation_weight,
+            k_init=None if self.k_init == 0 else min(self.k_init, self.k_final, self.n_eigen),
+            orientation_weight=None if self.orientation_weight < 0 else self.orientation_weight,
+            untangle=self.untangle,
             k_final=min(self.k_final, self.n_eigen),
             zoomout=self.zoomout,
             space=self.space,
