@@ -5,6 +5,12 @@ so only a kept tetrahedralisation makes a match repeatable across processes. ``D
 dict-like store: ``match(..., cache=DiskCache(path))``. Entries are pickles named by a hash of
 their key (mesh content hash + the options they depend on). Load only directories you wrote
 yourself: unpickling runs code.
+
+Faults are survived: an entry is written to a temporary file and renamed into place (a process killed
+mid-write leaves no half entry), each file carries a SHA-256 checksum of its contents and its own key,
+and an entry that is truncated, corrupted or not the one asked for is deleted and reported missing, so
+the caller recomputes it. Two processes sharing a folder at worst both compute an entry; each rename is
+atomic, so a reader never sees a mixture.
 """
 
 from __future__ import annotations
@@ -19,6 +25,9 @@ from pathlib import Path
 from .errors import VolFMapsError
 
 __all__ = ["DiskCache"]
+
+_MAGIC = b"VOLFMAPS-CACHE-1\n"
+_BAD = object()
 
 
 class DiskCache:
@@ -44,22 +53,44 @@ class DiskCache:
         return self._path(key).is_file()
 
     def __getitem__(self, key: Hashable):
+        """The value stored under ``key``; KeyError when missing, unreadable or corrupted (then deleted)."""
         path = self._path(key)
         try:
-            with open(path, "rb") as fh:
-                return pickle.load(fh)
-        except FileNotFoundError:
+            blob = path.read_bytes()
+        except (FileNotFoundError, IsADirectoryError, PermissionError):
             raise KeyError(key) from None
-        except (pickle.UnpicklingError, EOFError, AttributeError, ImportError) as exc:
-            raise VolFMapsError(f"the cache entry {path} is unreadable ({exc}); delete it") from None
+        value = self._decode(blob, key)
+        if value is _BAD:
+            path.unlink(missing_ok=True)
+            raise KeyError(key)
+        return value
+
+    @staticmethod
+    def _decode(blob: bytes, key: Hashable):
+        if not blob.startswith(_MAGIC) or len(blob) < len(_MAGIC) + 32:
+            return _BAD
+        digest, payload = blob[len(_MAGIC):len(_MAGIC) + 32], blob[len(_MAGIC) + 32:]
+        if hashlib.sha256(payload).digest() != digest:
+            return _BAD
+        try:
+            stored_key, value = pickle.loads(payload)
+        except Exception:  # noqa: BLE001 - any unpickling failure means a bad entry
+            return _BAD
+        return value if stored_key == repr(key) else _BAD
 
     def __setitem__(self, key: Hashable, value) -> None:
+        payload = pickle.dumps((repr(key), value), protocol=pickle.HIGHEST_PROTOCOL)
         # write to a temporary file and rename: a crash never leaves a half-written entry
         fd, tmp = tempfile.mkstemp(dir=self.directory, suffix=".tmp")
         try:
             with os.fdopen(fd, "wb") as fh:
-                pickle.dump(value, fh, protocol=pickle.HIGHEST_PROTOCOL)
+                fh.write(_MAGIC + hashlib.sha256(payload).digest() + payload)
+                fh.flush()
+                os.fsync(fh.fileno())
             os.replace(tmp, self._path(key))
+        except OSError as exc:
+            Path(tmp).unlink(missing_ok=True)
+            raise VolFMapsError(f"cannot write to the cache directory {self.directory}: {exc}") from None
         except BaseException:
             Path(tmp).unlink(missing_ok=True)
             raise

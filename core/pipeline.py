@@ -370,9 +370,13 @@ def tetrahedralize_key(mesh: TriMesh, preset: str, edge_length_fac: float | None
 def _cached(cache: dict | None, key: tuple, hits: list, compute):
     if cache is None:
         return compute()
-    if key in cache:
+    try:  # a DiskCache entry that is missing or damaged raises KeyError: recompute it
+        value = cache[key]
+    except KeyError:
+        pass
+    else:
         hits.append(key[0])
-        return cache[key]
+        return value
     value = compute()
     cache[key] = value
     return value

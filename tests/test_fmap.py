@@ -383,3 +383,32 @@ def test_deform_with_surface_reproduces_an_affine_map_exactly():
     assert np.array_equal(moved.tets, ball.tets)
     with pytest.raises(VolFMapsError, match="deformed_vertices"):
         deform_with_surface(ball, surface, surface.vertices[:-1])
+
+
+def test_disk_cache_survives_truncated_corrupted_and_foreign_entries(tmp_path):
+    """A Blender killed mid-write, a flipped bit, a file from elsewhere: detected, recomputed, no crash."""
+    from core import DiskCache
+    from core.cache import _BAD
+
+    src = icosphere(2)
+    tgt = type(src)(src.vertices * [1.2, 1.0, 0.9], src.faces)
+    opts = MatchOptions.paper(correspondence="identity", n_eigen=20, k_init=10, k_final=15, preset="draft")
+    folder = tmp_path / "cache"
+    first = match(src, tgt, opts, cache=DiskCache(folder))
+    entries = sorted(folder.glob("*.pkl"))
+    assert len(entries) == 4
+    entries[0].write_bytes(entries[0].read_bytes()[:100])  # truncated
+    blob = bytearray(entries[1].read_bytes())
+    blob[len(blob) // 2] ^= 0xFF  # one flipped byte
+    entries[1].write_bytes(bytes(blob))
+    entries[2].write_bytes(entries[3].read_bytes())  # another key's (valid) entry under this name
+    (folder / "leftover.tmp").write_bytes(b"half")  # a write that never finished
+    again = match(src, tgt, opts, cache=DiskCache(folder))
+    assert len(again.diagnostics["cache_hits"]) == 1  # only the intact entry was reused
+    assert again.surface_map.shape == first.surface_map.shape
+    cache = DiskCache(folder)
+    # the bad ones were rewritten (a new tet mesh also makes a new eigenbasis entry)
+    assert len(cache) >= 4
+    for path in folder.glob("*.pkl"):
+        assert path.read_bytes().startswith(b"VOLFMAPS-CACHE-1")
+        assert DiskCache._decode(path.read_bytes(), None) is not _BAD

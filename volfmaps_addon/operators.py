@@ -123,13 +123,18 @@ class VOLFMAPS_OT_tetrahedralize(AsyncOperatorMixin, bpy.types.Operator):
         for i, mesh in enumerate(payload["meshes"]):
             fac = payload["edge_length_fac"]
             key = tetrahedralize_key(mesh, payload["preset"], fac)
-            if key not in cache:
-                def sub(f, msg, i=i):
-                    if progress is not None:
-                        progress((i + f) / n, msg)
-                cache[key] = tetrahedralize(mesh, payload["preset"], progress=sub, cancel=cancel,
-                                            edge_length_fac=fac)
-            out.append(cache[key])
+            try:  # a kept entry that is missing or damaged raises KeyError: tetrahedralise again
+                out.append(cache[key])
+                continue
+            except KeyError:
+                pass
+
+            def sub(f, msg, i=i):
+                if progress is not None:
+                    progress((i + f) / n, msg)
+            cache[key] = value = tetrahedralize(mesh, payload["preset"], progress=sub, cancel=cancel,
+                                                edge_length_fac=fac)
+            out.append(value)
         return out
 
     def finish(self, context, payload, result):
