@@ -31,7 +31,13 @@ from .gradients import gradient_operator, orientation_operator
 from .mesh import TetMesh, TriMesh
 from .metrics import MIRRORED_SHARE, orientation_reversal
 from .operators import surface_mass
-from .placement import boundary_positions, harmonic_interior, place_volume, volume_map_from_placement
+from .placement import (
+    boundary_positions,
+    harmonic_interior,
+    place_volume,
+    project_onto_surface,
+    volume_map_from_placement,
+)
 from .pointmap import farthest_point_sampling, fmap_to_pointmap, pointmap_to_fmap, sample_cell_masses
 from .progress import CancelFlag, ProgressCallback, Reporter
 from .spectral_metrics import fmap_laplacian_commutativity, fmap_orthogonality
@@ -40,7 +46,6 @@ from .tetrahedralize import (
     SurfaceEmbedding,
     check_edge_length_fac,
     embed_surface,
-    locate_on_surface,
     tetrahedralize,
 )
 from .transfer import connectivity_transfer, coordinate_extrapolation, weighted_lstsq
@@ -701,8 +706,7 @@ def _place_volume(
     if alg1 is None:
         positions = boundary_positions(source_tets.vertices[ids], surfaces[0], surfaces[1], source_surface_map)
     elif untangle:
-        face, w, _ = locate_on_surface(alg1.vertices[ids], surfaces[1])
-        positions = np.einsum("mk,mkd->md", w, surfaces[1].vertices[surfaces[1].faces[face]])
+        positions = project_onto_surface(alg1.vertices[ids], surfaces[1])
     else:
         return alg1, {}
     stiffness = None if source_lbo is None else source_lbo.stiffness

@@ -33,6 +33,7 @@ from .untangle import untangle
 
 __all__ = [
     "transfer_points",
+    "project_onto_surface",
     "boundary_positions",
     "harmonic_interior",
     "locate_in_tets",
@@ -66,8 +67,13 @@ def boundary_positions(
     face, weights, _ = locate_on_surface(points, source)
     corners = np.asarray(source_to_target, dtype=np.int64)[source.faces[face]]
     images = np.einsum("mk,mkd->md", weights, target.vertices[corners])
-    t_face, t_weights, _ = locate_on_surface(images, target)
-    return np.einsum("mk,mkd->md", t_weights, target.vertices[target.faces[t_face]])
+    return project_onto_surface(images, target)
+
+
+def project_onto_surface(points: np.ndarray, surface: TriMesh) -> np.ndarray:
+    """(m, 3) closest points of ``surface`` to ``points``."""
+    face, weights, _ = locate_on_surface(points, surface)
+    return np.einsum("mk,mkd->md", weights, surface.vertices[surface.faces[face]])
 
 
 def harmonic_interior(
@@ -199,8 +205,7 @@ def _project_boundary_where_valid(
     X: np.ndarray, tets: np.ndarray, boundary_ids: np.ndarray, surface: TriMesh, rest_sign: np.ndarray
 ) -> np.ndarray:
     """Boundary vertices moved onto ``surface`` (closest points), except around tets that would invert."""
-    face, w, _ = locate_on_surface(X[boundary_ids], surface)
-    projected = np.einsum("mk,mkd->md", w, surface.vertices[surface.faces[face]])
+    projected = project_onto_surface(X[boundary_ids], surface)
     keep = np.ones(len(boundary_ids), dtype=bool)
     slot = np.full(len(X), -1, dtype=np.int64)
     slot[boundary_ids] = np.arange(len(boundary_ids))
