@@ -640,7 +640,7 @@ def _match_once(
     k_lbo = min(k_final, lbos[0].size, lbos[1].size)
     C_lbo = C
     if options.basis != "lbo":  # the map in the LBO basis, from the map between the domains' vertices
-        domain_map = volume_map if volume_map is not None else full_map
+        domain_map = volume_map if options.space == "volume" else full_map
         if domain_map is None:
             domain_map = fmap_to_pointmap(C, phi[0], phi[1], report)
         C_lbo = pointmap_to_fmap(domain_map, lbos[0].functions[:, :k_lbo], lbos[1].functions[:, :k_lbo],

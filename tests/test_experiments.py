@@ -83,13 +83,20 @@ def test_quick_report_regenerates_with_finite_numbers(tmp_path):
         assert f"({name}.png)" in report
 
 
-@pytest.mark.xfail(strict=True, reason="open: the volumetric pipeline loses to the surface one on FAUST "
-                                       "(docs/matching.md); this test flips when it is fixed")
-def test_volumetric_pipeline_beats_surface_in_auc_on_faust():
-    data_file("surface/faust/tr_reg_089.off")
-    rows = E.fig15(DATA, quick=True)["rows"]
-    auc = {r["space"]: r["auc"] for r in rows}
-    assert auc["volume"] > auc["surface"]
+def test_paper_settings_are_sec_h_and_the_defaults_are_the_product():
+    """The paper's claim that the volume beats the surface was retired (issue 15; docs/matching.md): the
+    defaults take the surface evidence, and paper() keeps the supplementary's Sec. H settings exactly."""
+    from core import MatchOptions
+
+    paper = MatchOptions.paper()
+    assert (paper.space, paper.k_init, paper.k_final, paper.zoomout_step, paper.n_eigen) == ("volume", 20, 120, 5, 200)
+    assert (paper.orientation_weight, paper.retry_mirrored, paper.placement, paper.untangle) == (0.0, False, "alg1",
+                                                                                                 False)
+    product = MatchOptions().validated()
+    assert (product.space, product.k_init, product.orientation_weight) == ("surface", 40, 0.01)
+    assert product.retry_mirrored and product.untangle
+    with_landmarks = MatchOptions(correspondence="landmarks", landmarks=[[0, 0], [1, 1]]).validated()
+    assert (with_landmarks.k_init, with_landmarks.orientation_weight) == (20, 0.0)
 
 
 def test_a_user_folder_without_faust_still_runs_quick(tmp_path):
