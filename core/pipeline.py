@@ -482,14 +482,10 @@ def _match_once(
     else:
         surfaces = [source, target]
         if options.space == "volume" or options.transfer_volume:
-            for i, s in enumerate(surfaces):
-                sub = report.sub(0.15 * i, 0.15 * (i + 1))
-                key = tetrahedralize_key(s, options.preset, options.edge_length_fac)
-                tets[i], tet_embedding = _cached(
-                    cache, key, hits, lambda s=s, sub=sub: tetrahedralize(
-                        s, options.preset, progress=sub, edge_length_fac=options.edge_length_fac))
-                if options.space == "volume":
-                    embeddings[i] = tet_embedding
+            found = _tetrahedralize_both(surfaces, options, report.sub(0.0, 0.3), cache, hits)
+            tets = [t for t, _ in found]
+            if options.space == "volume":
+                embeddings = [e for _, e in found]
     lap("tetrahedralize")
     if options.space == "volume":
         domains = tets
@@ -686,6 +682,22 @@ def _match_once(
         extrapolated_volume=extrapolated,
         diagnostics=diagnostics,
     )
+
+
+def _tetrahedralize_both(surfaces: list, options: MatchOptions, report: Reporter, cache, hits: list) -> list:
+    """Both shapes' tet meshes, at the same time: each fTetWild runs in a child process of its own."""
+    from concurrent.futures import ThreadPoolExecutor
+
+    def one(i: int):
+        key = tetrahedralize_key(surfaces[i], options.preset, options.edge_length_fac)
+        sub = Reporter(None if report.progress is None else lambda f, m: report(0.5 * f + 0.5 * i, m),
+                       report.cancel)
+        return _cached(cache, key, hits, lambda: tetrahedralize(
+            surfaces[i], options.preset, progress=sub, edge_length_fac=options.edge_length_fac))
+
+    with ThreadPoolExecutor(max_workers=2) as pool:
+        futures = [pool.submit(one, i) for i in (0, 1)]
+        return [f.result() for f in futures]
 
 
 def _place_volume(
