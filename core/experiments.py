@@ -261,7 +261,7 @@ def table3(data: Path, quick: bool) -> dict:
                 "seconds": seconds,
             })
     return {"rows": rows, "caption": "Table 3: automatic matching on same-connectivity volume pairs",
-            "options": {v: MatchOptions(**o).to_dict() for v, o in variants.items()}}
+            "options": {v: o.to_dict() for v, o in variants.items()}}
 
 
 def surface_pairs(data: Path, quick: bool, only: tuple[str, ...] = ("faust", "faust_r", "lion_cat")) -> list[dict]:

@@ -284,22 +284,17 @@ def test_shape_mismatches_are_rejected(bar_pair):
         match(rest, rest.boundary.surface)
 
 
-def test_cancel_stops_match_quickly(bar_pair):
-    import time
-
+def test_cancel_stops_match_at_the_next_check(bar_pair):
+    """Cancelling is honoured at the next progress report: no further stage runs (no timing involved)."""
     from core import Cancelled
 
     rest, bent = bar_pair
     calls = []
-
-    def progress(f, msg):
-        calls.append((time.perf_counter(), f))
-
-    start = time.perf_counter()
     with pytest.raises(Cancelled):
-        match(rest, bent, MatchOptions.paper(n_eigen=60, k_final=40), progress=progress,
+        match(rest, bent, MatchOptions.paper(n_eigen=60, k_final=40), progress=lambda f, m: calls.append(f),
               cancel=lambda: len(calls) > 3)
-    assert time.perf_counter() - start < 5.0
+    assert len(calls) == 4  # the report that saw the flag set was the last one
+    assert max(calls) < 0.9  # stopped well before the point maps
 
 
 def test_cache_reuses_bases_and_gives_the_same_result(bar_pair):
