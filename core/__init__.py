@@ -7,6 +7,7 @@ Public API (stable names other tools rely on):
 - operators: :func:`laplacian` -> ``(stiffness, mass)``
 - bases: :func:`eigen_basis`, :func:`cmh_basis`, :func:`orthoprods_basis` -> :class:`Basis`
 - placed volumes: :func:`untangle` (no inverted tet), :func:`transfer_points` (points through the volume)
+- retopology: :func:`wrap` (the source's mesh laid on the target surface and relaxed)
 - matching: :func:`match` with :class:`MatchOptions` -> :class:`MatchResult`; :class:`DiskCache`
   keeps tet meshes and bases between runs (fTetWild is not deterministic)
 - metrics: :mod:`core.metrics` (geodesic_error, coverage, continuity, dirichlet_energy, flipped_tets)
@@ -33,6 +34,7 @@ from .pipeline import MatchOptions, MatchResult, match
 from .placement import transfer_points
 from .tetrahedralize import PRESETS, SurfaceEmbedding, embed_surface, tet_quality, tetrahedralize
 from .untangle import untangle
+from .wrap import wrap
 
 __version__ = "0.1.0"
 
@@ -70,5 +72,6 @@ __all__ = [
     "tetrahedralize",
     "transfer_points",
     "untangle",
+    "wrap",
     "write_mesh",
 ]

@@ -192,8 +192,13 @@ class MatchOptions:
             except VolFMapsError as exc:
                 raise VolFMapsError(f"options.{exc}") from None
         automatic = self.correspondence == "auto"
+        k_init = self.k_init
+        if k_init is None:  # automatic: the measured best, within the map sizes asked for
+            k_init = 40 if automatic else 20
+            if isinstance(self.k_final, int) and isinstance(self.n_eigen, int):
+                k_init = max(2, min(k_init, self.k_final, self.n_eigen))
         resolved = {
-            "k_init": (40 if automatic else 20) if self.k_init is None else self.k_init,
+            "k_init": k_init,
             "orientation_weight": (0.01 if automatic else 0.0) if self.orientation_weight is None
             else self.orientation_weight,
         }

@@ -139,7 +139,7 @@ def test_kept_tet_meshes_make_a_new_session_repeat_the_match(scene, ext, tmp_pat
     scene.volfmaps.k_init = 10
     assert bpy.ops.volfmaps.match() == {"FINISHED"}
     first = state.MATCHES[("Src", "Tgt")].result
-    assert first.diagnostics["sizes"]["k_init"] == 10
+    assert first.diagnostics["sizes"]["k_init"] == 30  # identity: the exact map at the final size
     state.clear()  # what a restart of Blender forgets
     assert bpy.ops.volfmaps.match() == {"FINISHED"}
     again = json.loads(scene.volfmaps.last_report)

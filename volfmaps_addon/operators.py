@@ -9,7 +9,7 @@ import bpy
 import numpy as np
 from bpy.props import BoolProperty, EnumProperty, StringProperty
 
-from ..core import match, tetrahedralize, transfer_points
+from ..core import match, tetrahedralize, transfer_points, wrap
 from ..core.metrics import MIRRORED_SHARE
 from ..core.pipeline import mesh_digest, tetrahedralize_key
 from ..core.transfer import weighted_lstsq
@@ -441,7 +441,8 @@ class VOLFMAPS_OT_retopologize(_PairOperator, bpy.types.Operator):
 
     def apply(self, context, payload, result, reused):
         source = bpy.data.objects[payload["source"]]
-        positions = payload["tgt"].vertices[result.source_surface_map]
+        wrapped = wrap(result)  # laid on the target and relaxed: no vertex snapped onto another
+        positions = wrapped.vertices
         me = source.data.copy()  # keeps UVs, groups and materials of the source topology
         me.name = f"{source.name}_wrapped"
         me.vertices.foreach_set("co", positions.astype(np.float32).ravel())

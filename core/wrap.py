@@ -1,0 +1,143 @@
+"""Retopology at wrap quality: the source's mesh laid onto the target surface and relaxed.
+
+The surface correspondence alone snaps every source vertex onto a target vertex, so several source vertices
+land on one point and faces collapse or flip. :func:`wrap` starts from those images (each source vertex's
+matched point on the target surface) and relaxes the mesh with an as-rigid-as-possible energy (Sorkine and
+Alexa 2007) against the source's own shape, scaled to the target's area, with a soft pull towards the
+images, projecting every vertex back onto the target surface after each step: the result follows the target
+smoothly, keeps the source's proportions locally and lies on the target surface.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+import scipy.sparse as sp
+import scipy.sparse.linalg as spla
+
+from .errors import VolFMapsError
+from .mesh import TriMesh
+from .operators import surface_cotangent_stiffness, surface_mass
+from .placement import boundary_positions, project_onto_surface
+from .progress import CancelFlag, ProgressCallback, Reporter
+
+__all__ = ["wrap", "wrap_quality"]
+
+
+def _edge_weights(vertices: np.ndarray, faces: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """Unique edges (e, 2) and positive cotangent weights (e,) (negative ones clamped, for stability)."""
+    S = sp.coo_matrix(-surface_cotangent_stiffness(vertices, faces))
+    upper = S.row < S.col
+    edges = np.column_stack([S.row[upper], S.col[upper]])
+    weights = np.maximum(S.data[upper], 1e-3 * max(float(np.abs(S.data[upper]).mean()), 1e-300))
+    return edges, weights
+
+
+def _rotations(covariance: np.ndarray) -> np.ndarray:
+    """(n, 3, 3) rotations nearest to each covariance (SVD, reflections removed)."""
+    U, _, Vt = np.linalg.svd(covariance)
+    R = np.matmul(Vt.transpose(0, 2, 1), U.transpose(0, 2, 1))
+    bad = np.linalg.det(R) < 0
+    if bad.any():
+        Vt[bad, 2] *= -1
+        R[bad] = np.matmul(Vt[bad].transpose(0, 2, 1), U[bad].transpose(0, 2, 1))
+    return R
+
+
+def wrap(
+    result,
+    *,
+    iterations: int = 12,
+    pull: float = 0.1,
+    progress: ProgressCallback | None = None,
+    cancel: CancelFlag = None,
+) -> TriMesh:
+    """The source's vertices and faces laid on the target surface and relaxed (Faceform-Wrap-like).
+
+    Parameters
+    ----------
+    result : MatchResult
+        From :func:`core.match`; its ``source_surface_map`` gives the starting images.
+    iterations : int
+        Relaxation steps (each: rotations, one sparse solve, a projection onto the target).
+    pull : float
+        Weight of the pull towards the matched images, relative to the shape term (0 keeps only the
+        start; larger follows the correspondence more closely, and its noise with it).
+    progress, cancel
+        See :mod:`core.progress`.
+
+    Returns
+    -------
+    TriMesh
+        ``result.source_surface``'s faces with every vertex on the target surface.
+    """
+    report = Reporter(progress, cancel)
+    source, target = result.source_surface, result.target_surface
+    images = np.asarray(result.source_surface_map, dtype=np.int64)
+    if images.shape != (source.n_vertices,):
+        raise VolFMapsError("the match has no source-to-target map for every source vertex: run core.match again")
+    if not (np.isfinite(pull) and pull >= 0 and int(iterations) >= 0):
+        raise VolFMapsError("wrap needs iterations >= 0 and a finite pull >= 0")
+    start = boundary_positions(source.vertices, source, target, images)
+    scale = np.sqrt(target.area / max(source.area, 1e-300))
+    rest = source.vertices * scale
+    edges, w = _edge_weights(rest, source.faces)
+    n = source.n_vertices
+    L = sp.coo_matrix((np.r_[w, w, -w, -w], (np.r_[edges[:, 0], edges[:, 1], edges[:, 0], edges[:, 1]],
+                                              np.r_[edges[:, 0], edges[:, 1], edges[:, 1], edges[:, 0]])),
+                      shape=(n, n)).tocsr()
+    mass = np.asarray(surface_mass(rest, source.faces).diagonal())
+    pull_w = float(pull) * float(w.sum()) / max(float(mass.sum()), 1e-300) * mass  # same units as L
+    solver = spla.splu((L + sp.diags(pull_w + 1e-12 * float(w.mean()))).tocsc())
+    e_rest = rest[edges[:, 1]] - rest[edges[:, 0]]
+    P = start.copy()
+    for it in range(int(iterations)):
+        report(it / max(int(iterations), 1), f"wrap: relaxing ({it + 1}/{iterations})")
+        e_cur = P[edges[:, 1]] - P[edges[:, 0]]
+        outer = w[:, None, None] * e_rest[:, :, None] * e_cur[:, None, :]  # (e, 3, 3)
+        cov = np.zeros((n, 3, 3))
+        for end in (0, 1):
+            np.add.at(cov, edges[:, end], outer)
+        R = _rotations(cov)
+        rotated = 0.5 * np.einsum("eij,ej->ei", R[edges[:, 0]] + R[edges[:, 1]], e_rest) * w[:, None]
+        b = np.zeros((n, 3))
+        np.add.at(b, edges[:, 1], rotated)
+        np.add.at(b, edges[:, 0], -rotated)
+        P = solver.solve(b + pull_w[:, None] * start)
+        P = project_onto_surface(P, target)
+    report(1.0, "wrap done")
+    return TriMesh(P, source.faces)
+
+
+def wrap_quality(wrapped: TriMesh, target: TriMesh, reference_normals: np.ndarray | None = None) -> dict:
+    """How valid a wrapped mesh is: distance to the target surface, closest vertex pair, flipped faces.
+
+    Parameters
+    ----------
+    wrapped : TriMesh
+    target : TriMesh
+    reference_normals : (f, 3) float ndarray, optional
+        Normals each wrapped face should agree with (e.g. the true target's faces for a same-connectivity
+        pair); default: the target surface's normal under each face's centroid.
+
+    Returns
+    -------
+    dict
+        ``max_surface_distance`` and ``min_vertex_distance`` (fractions of the target's bounding-box
+        diagonal) and ``flipped_faces`` (share of faces whose normal opposes the reference).
+    """
+    from scipy.spatial import cKDTree
+
+    from .tetrahedralize import locate_on_surface
+
+    diag = float(np.linalg.norm(np.ptp(target.vertices, axis=0)))
+    _, _, dist = locate_on_surface(wrapped.vertices, target)
+    pairs, _ = cKDTree(wrapped.vertices).query(wrapped.vertices, k=2)
+    V, F = wrapped.vertices, wrapped.faces
+    normals = np.cross(V[F[:, 1]] - V[F[:, 0]], V[F[:, 2]] - V[F[:, 0]])
+    if reference_normals is None:
+        face, _, _ = locate_on_surface(V[F].mean(axis=1), target)
+        T = target.vertices[target.faces[face]]
+        reference_normals = np.cross(T[:, 1] - T[:, 0], T[:, 2] - T[:, 0])
+    flipped = np.einsum("ij,ij->i", normals, reference_normals) <= 0
+    return {"max_surface_distance": float(dist.max()) / diag, "min_vertex_distance": float(pairs[:, 1].min()) / diag,
+            "flipped_faces": float(flipped.mean())}
