@@ -32,6 +32,18 @@ def _edge_weights(vertices: np.ndarray, faces: np.ndarray) -> tuple[np.ndarray, 
     return edges, weights
 
 
+def _bad_faces(positions: np.ndarray, faces: np.ndarray, target: TriMesh) -> np.ndarray:
+    """(f,) bool: faces collapsed (area below 1% of the mean) or flipped against the target's normal."""
+    from .tetrahedralize import locate_on_surface
+
+    normals = np.cross(positions[faces[:, 1]] - positions[faces[:, 0]], positions[faces[:, 2]] - positions[faces[:, 0]])
+    area = np.linalg.norm(normals, axis=1)
+    face, _, _ = locate_on_surface(positions[faces].mean(axis=1), target)
+    T = target.vertices[target.faces[face]]
+    up = np.cross(T[:, 1] - T[:, 0], T[:, 2] - T[:, 0])
+    return (area <= 0.01 * max(float(area.mean()), 1e-300)) | (np.einsum("ij,ij->i", normals, up) <= 0)
+
+
 def _rotations(covariance: np.ndarray) -> np.ndarray:
     """(n, 3, 3) rotations nearest to each covariance (SVD, reflections removed)."""
     U, _, Vt = np.linalg.svd(covariance)
@@ -47,7 +59,7 @@ def wrap(
     result,
     *,
     iterations: int = 12,
-    pull: float = 0.1,
+    pull: float = 1.0,
     progress: ProgressCallback | None = None,
     cancel: CancelFlag = None,
 ) -> TriMesh:
@@ -60,8 +72,9 @@ def wrap(
     iterations : int
         Relaxation steps (each: rotations, one sparse solve, a projection onto the target).
     pull : float
-        Weight of the pull towards the matched images, relative to the shape term (0 keeps only the
-        start; larger follows the correspondence more closely, and its noise with it).
+        Weight of the pull towards the matched images, relative to the shape term, where the snapped mesh
+        is sound (around collapsed or flipped faces it is 50 times weaker, so the source's shape fills
+        them in); larger follows the correspondence more closely, and its noise with it.
     progress, cancel
         See :mod:`core.progress`.
 
@@ -86,7 +99,10 @@ def wrap(
                                               np.r_[edges[:, 0], edges[:, 1], edges[:, 1], edges[:, 0]])),
                       shape=(n, n)).tocsr()
     mass = np.asarray(surface_mass(rest, source.faces).diagonal())
-    pull_w = float(pull) * float(w.sum()) / max(float(mass.sum()), 1e-300) * mass  # same units as L
+    # trust the images where the snapped mesh is sound; around collapsed or flipped faces let the shape decide
+    trusted = np.ones(n)
+    trusted[source.faces[_bad_faces(start, source.faces, target)].ravel()] = 0.0
+    pull_w = float(pull) * float(w.sum()) / max(float(mass.sum()), 1e-300) * mass * (0.02 + trusted)
     solver = spla.splu((L + sp.diags(pull_w + 1e-12 * float(w.mean()))).tocsc())
     e_rest = rest[edges[:, 1]] - rest[edges[:, 0]]
     P = start.copy()

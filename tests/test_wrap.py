@@ -1,0 +1,54 @@
+"""Retopology at wrap quality: the source mesh on the target surface, relaxed."""
+
+import numpy as np
+import pytest
+from conftest import data_file
+
+from core import MatchOptions, TriMesh, match, read_mesh, wrap
+from core.pointmap import farthest_point_sampling
+from core.shapes import icosphere
+from core.wrap import wrap_quality
+
+
+def _normals(mesh):
+    V, F = mesh.vertices, mesh.faces
+    return np.cross(V[F[:, 1]] - V[F[:, 0]], V[F[:, 2]] - V[F[:, 0]])
+
+
+def test_wrap_of_a_same_connectivity_pair_lands_on_the_truth():
+    sphere = icosphere(3)
+    target = TriMesh(sphere.vertices * [1.4, 1.0, 0.7], sphere.faces)
+    r = match(sphere, target, MatchOptions(correspondence="identity", transfer_volume=False, n_eigen=60, k_final=40))
+    wrapped = wrap(r)
+    assert np.array_equal(wrapped.faces, sphere.faces)
+    error = np.linalg.norm(wrapped.vertices - target.vertices, axis=1).mean()
+    assert error < 0.01  # measured 0.0068: relaxation slides vertices a little; the target's size is ~1.4
+    q = wrap_quality(wrapped, target, _normals(target))
+    assert q["max_surface_distance"] < 1e-6 and q["flipped_faces"] == 0.0 and q["min_vertex_distance"] > 1e-3
+
+
+def test_wrap_on_faust_removes_most_collapses_and_flips():
+    """FAUST 089 -> 090 with 5 landmarks. Snapping to the matched vertices (the old Retopologize) flips 29%
+    of the faces and collapses vertices onto each other; measured after wrap: error 0.0158 m (0.0170 before),
+    5.9% of faces flipped against the true target's, every vertex on the surface. The issue's bars (0.015 m,
+    0.5% flips) are not met yet (docs/matching.md)."""
+    folder = data_file("surface/faust/tr_reg_089.off").parent
+    src, tgt = read_mesh(folder / "tr_reg_089.off"), read_mesh(folder / "tr_reg_090.off")
+    lm = farthest_point_sampling(tgt.vertices, 5)
+    r = match(src, tgt, MatchOptions(correspondence="landmarks", landmarks=np.column_stack([lm, lm]),
+                                     transfer_volume=False))
+    snapped = TriMesh(tgt.vertices[r.source_surface_map], src.faces)
+    wrapped = wrap(r)
+    before, after = (wrap_quality(m, tgt, _normals(tgt)) for m in (snapped, wrapped))
+    assert before["min_vertex_distance"] == 0.0 and before["flipped_faces"] > 0.2
+    assert after["max_surface_distance"] < 1e-3 and after["min_vertex_distance"] > 0.0
+    assert after["flipped_faces"] < 0.08
+    error = np.linalg.norm(wrapped.vertices - tgt.vertices, axis=1).mean()
+    assert error < 0.0165
+
+
+def test_wrap_refuses_bad_settings():
+    sphere = icosphere(2)
+    r = match(sphere, sphere, MatchOptions(correspondence="identity", transfer_volume=False, n_eigen=30, k_final=20))
+    with pytest.raises(Exception, match="iterations"):
+        wrap(r, pull=float("nan"))
