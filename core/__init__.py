@@ -33,8 +33,8 @@ from .operators import laplacian
 from .pipeline import MatchOptions, MatchResult, match
 from .placement import transfer_points
 from .tetrahedralize import PRESETS, SurfaceEmbedding, embed_surface, tet_quality, tetrahedralize
-from .untangle import untangle
-from .wrap import wrap
+from .untangling import untangle
+from .wrapping import wrap
 
 __version__ = "0.1.0"
 

@@ -29,7 +29,7 @@ from .fmap import (
 )
 from .gradients import gradient_operator, orientation_operator
 from .mesh import TetMesh, TriMesh
-from .metrics import MIRRORED_SHARE, orientation_reversal
+from .metrics import MIRRORED_SHARE, _enclosed_volume, orientation_reversal
 from .operators import surface_mass
 from .placement import (
     boundary_positions,
@@ -120,7 +120,7 @@ class MatchOptions:
         ``"alg1"``: the paper's Alg. 1 (``Phi_M C Phi_N^+ x_N``). ``"auto"`` (default): the exact Alg. 1
         for identity on tet meshes, ``"boundary"`` otherwise.
     untangle : bool
-        Remove every inverted tet of the placed volume (:func:`core.untangle.untangle`; default True).
+        Remove every inverted tet of the placed volume (:func:`core.untangling.untangle`; default True).
         ``diagnostics`` report the inverted tets before and after.
     retry_mirrored : bool
         With ``correspondence="auto"``: when the surface map looks mirrored
@@ -303,9 +303,9 @@ class MatchResult:
 def surface_domain(surface: TriMesh) -> tuple[TriMesh, SurfaceEmbedding | None]:
     """The surface the surface pipeline computes its basis on, and where the input's vertices lie on it.
 
-    Exact duplicate vertices are welded and degenerate faces dropped; a vertex no face uses goes to
-    the nearest kept vertex. Users' meshes are often split at seams or carry loose vertices, on which
-    the surface Laplacian is singular; the volume pipeline does not need this, since fTetWild
+    Exact duplicate vertices are welded, degenerate faces dropped and inward-wound faces turned outward;
+    a vertex no face uses goes to the nearest kept vertex. Users' meshes are often split at seams or carry
+    loose vertices, on which the surface Laplacian is singular; the volume pipeline does not need this, since fTetWild
     rebuilds the surface.
 
     Parameters
@@ -327,6 +327,8 @@ def surface_domain(surface: TriMesh) -> tuple[TriMesh, SurfaceEmbedding | None]:
     if not keep.any():
         raise VolFMapsError("every face of the surface is degenerate (zero area): there is nothing to match")
     domain, kept = TriMesh(welded.vertices, welded.faces[keep]).remove_unreferenced()
+    if _enclosed_volume(domain) < 0:  # wound inwards: the orientation term needs outward normals
+        domain = TriMesh(domain.vertices, domain.faces[:, ::-1])
     if domain.n_vertices == surface.n_vertices and np.array_equal(domain.faces, surface.faces):
         return surface, None
     welded_to_domain = np.full(welded.n_vertices, -1, dtype=np.int64)

@@ -9,7 +9,7 @@ shape, and a surface map says nothing about them. The placement here is
    relaxed towards the rest shape of every tet with the boundary held (the untangling energy, an
    elastic energy, minimised even where nothing is inverted: on the cactus it halves the error of the
    harmonic interior), and
-3. every inverted tet removed by :func:`core.untangle.untangle`; where the boundary itself forces a
+3. every inverted tet removed by :func:`core.untangling.untangle`; where the boundary itself forces a
    fold (a tet whose four corners lie on the surface), the boundary is freed, pulled towards its
    positions, and then put back on the target surface wherever that inverts nothing
    (:func:`place_volume`).
@@ -29,7 +29,7 @@ from .mesh import TetMesh, TriMesh, tet_signed_volumes
 from .operators import tet_cotangent_stiffness
 from .progress import CancelFlag, ProgressCallback, Reporter
 from .tetrahedralize import locate_on_surface
-from .untangle import untangle
+from .untangling import untangle
 
 __all__ = [
     "transfer_points",
@@ -147,7 +147,7 @@ def place_volume(
         ``source``'s stiffness for the harmonic interior.
     anchor_weight : float
         Pull of the boundary vertices that must be freed towards their positions
-        (see :func:`core.untangle.untangle`).
+        (see :func:`core.untangling.untangle`).
     surface : TriMesh, optional
         The target surface: freed boundary vertices are projected back onto it wherever that inverts no
         tet.
@@ -171,6 +171,13 @@ def place_volume(
         interior, dtype=np.float64)
     X[boundary_ids] = boundary_positions
     rest_sign = np.sign(tet_signed_volumes(source.vertices, source.tets))
+    if not np.abs(tet_signed_volumes(X, source.tets)).sum() > 0:
+        # the correspondence collapsed the boundary (a degenerate map): start from the rest shape moved and
+        # scaled onto the boundary positions, and let the pull bring the boundary there
+        rest = source.vertices - source.vertices.mean(axis=0)
+        spread = np.sqrt(((boundary_positions - boundary_positions.mean(axis=0)) ** 2).sum(axis=1).mean())
+        size = np.sqrt((rest[boundary_ids] ** 2).sum(axis=1).mean())
+        X = rest * (spread / size if spread > 0 else 1.0) + boundary_positions.mean(axis=0)
     inverted0 = int((tet_signed_volumes(X, source.tets) * rest_sign <= 0).sum())
     n = source.n_vertices
     on_boundary = np.zeros(n, dtype=bool)

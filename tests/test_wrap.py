@@ -7,7 +7,7 @@ from conftest import data_file
 from core import MatchOptions, TriMesh, match, read_mesh, wrap
 from core.pointmap import farthest_point_sampling
 from core.shapes import icosphere
-from core.wrap import wrap_quality
+from core.wrapping import wrap_quality
 
 
 def _normals(mesh):
