@@ -19,7 +19,7 @@ import scipy.optimize as opt
 
 from .basis import Basis
 from .errors import VolFMapsError
-from .pointmap import fmap_to_pointmap, nearest_neighbors, pointmap_to_fmap
+from .pointmap import fmap_to_pointmap, pointmap_to_fmap
 from .progress import CancelFlag, ProgressCallback, Reporter
 
 __all__ = [
@@ -222,6 +222,10 @@ def icp_refine(
     return C
 
 
+def _rows(features: np.ndarray | None, rows: np.ndarray) -> np.ndarray | None:
+    return None if features is None else features[rows]
+
+
 def zoomout(
     C_12: np.ndarray,
     basis1: Basis,
@@ -232,6 +236,8 @@ def zoomout(
     search2: np.ndarray | None = None,
     progress: ProgressCallback | None = None,
     cancel: CancelFlag = None,
+    features1: np.ndarray | None = None,
+    features2: np.ndarray | None = None,
 ) -> tuple[np.ndarray, np.ndarray]:
     """ZoomOut (Melzi et al. 2019) with mass-aware projections.
 
@@ -252,6 +258,9 @@ def zoomout(
         the paper's Alg. 3). The iterations use all vertices.
     progress, cancel
         See :mod:`core.progress`.
+    features1, features2 : (n1, d), (n2, d) float ndarrays, optional
+        Corresponding functions appended to every search (landmark constraints, see
+        :func:`core.pointmap.fmap_to_pointmap`).
 
     Returns
     -------
@@ -272,11 +281,12 @@ def zoomout(
         sizes.append(k_final)
     for i, k in enumerate(sizes):
         report(i / len(sizes), f"ZoomOut {C.shape[1]} -> {k}")
-        p2p = fmap_to_pointmap(C, phi1[:, : C.shape[1]], phi2[:, : C.shape[0]], report)
+        p2p = fmap_to_pointmap(C, phi1[:, : C.shape[1]], phi2[:, : C.shape[0]], report, features1, features2)
         C = pointmap_to_fmap(p2p, phi1[:, :k], phi2[:, :k], basis2.mass)
     s1 = np.arange(basis1.n_vertices) if search1 is None else np.asarray(search1)
     s2 = np.arange(basis2.n_vertices) if search2 is None else np.asarray(search2)
-    p2p = fmap_to_pointmap(C, phi1[s1, :k_final], phi2[s2, :k_final], report)
+    f1, f2 = _rows(features1, s1), _rows(features2, s2)
+    p2p = fmap_to_pointmap(C, phi1[s1, :k_final], phi2[s2, :k_final], report, f1, f2)
     report(1.0, "ZoomOut done")
     return C, p2p
 
@@ -295,6 +305,8 @@ def fast_zoomout(
     cancel: CancelFlag = None,
     full_iterations: int = 0,
     sample_weights2: np.ndarray | None = None,
+    features1: np.ndarray | None = None,
+    features2: np.ndarray | None = None,
 ) -> tuple[np.ndarray, np.ndarray]:
     """ZoomOut iterated on vertex samples of the target, one full-resolution conversion at the end.
 
@@ -324,6 +336,8 @@ def fast_zoomout(
     sample_weights2 : (len(samples2),) float ndarray, optional
         Quadrature weights of the samples: their Voronoi-cell masses
         (:func:`core.pointmap.sample_cell_masses`). Default: each sample's own lumped mass.
+    features1, features2 : (n1, d), (n2, d) float ndarrays, optional
+        Corresponding functions appended to every search (see :func:`zoomout`).
 
     Returns
     -------
@@ -344,6 +358,8 @@ def fast_zoomout(
         raise VolFMapsError("sample_weights2 must be one non-negative weight per sample of shape 2")
     sub1 = basis1.functions if samples1 is None else basis1.functions[np.asarray(samples1, dtype=np.int64)]
     sub2 = basis2.functions[samples2]
+    fsub1 = features1 if samples1 is None else _rows(features1, np.asarray(samples1, dtype=np.int64))
+    fsub2 = _rows(features2, samples2)
     weights = np.sqrt(sample_weights2)[:, None]
     C = np.array(C_12)
     sizes = list(range(C.shape[1] + step, k_final + 1, step))
@@ -351,16 +367,17 @@ def fast_zoomout(
         sizes.append(k_final)
     for i, k in enumerate(sizes):
         report(i / len(sizes), f"fast ZoomOut {C.shape[1]} -> {k}")
-        p2p = nearest_neighbors(sub2[:, : C.shape[0]], sub1[:, : C.shape[1]] @ C.T, report=report)
+        p2p = fmap_to_pointmap(C, sub1[:, : C.shape[1]], sub2[:, : C.shape[0]], report, fsub1, fsub2)
         C = np.linalg.lstsq(weights * sub2[:, :k], weights * sub1[p2p, :k], rcond=None)[0]
     phi1, phi2 = basis1.functions[:, :k_final], basis2.functions[:, :k_final]
     for _ in range(full_iterations):
         report(0.9, "fast ZoomOut: full-resolution iteration")
-        p2p = fmap_to_pointmap(C, phi1, phi2, report)
+        p2p = fmap_to_pointmap(C, phi1, phi2, report, features1, features2)
         C = pointmap_to_fmap(p2p, phi1, phi2, basis2.mass)
     s1 = np.arange(basis1.n_vertices) if search1 is None else np.asarray(search1)
     s2 = np.arange(basis2.n_vertices) if search2 is None else np.asarray(search2)
     report(0.95, "fast ZoomOut: full-resolution point map")
-    p2p = fmap_to_pointmap(C, basis1.functions[s1, :k_final], basis2.functions[s2, :k_final], report)
+    p2p = fmap_to_pointmap(C, basis1.functions[s1, :k_final], basis2.functions[s2, :k_final], report,
+                           _rows(features1, s1), _rows(features2, s2))
     report(1.0, "fast ZoomOut done")
     return C, p2p

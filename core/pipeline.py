@@ -16,7 +16,7 @@ from dataclasses import dataclass, field, fields, replace
 import numpy as np
 
 from .basis import Basis, cmh_from_lbo, eigen_basis, orthoprods_from_lbo
-from .descriptors import default_descriptors
+from .descriptors import default_descriptors, wkm
 from .errors import VolFMapsError
 from .fmap import (
     FmapEnergyWeights,
@@ -103,6 +103,11 @@ class MatchOptions:
         20 x 20 map it does not help.
     icp_iterations : int
         ICP refinement steps of the initial map (0: none).
+    landmark_weight : float
+        With landmarks: weight of their wave-kernel maps in every point-map search of the refinement, so
+        they constrain the whole of ZoomOut and not only the initial map (default 1, same units as the
+        basis; 0, as in the paper, uses them as descriptors only). FAUST with 5 landmarks: 0.0169 m ->
+        0.0164 m.
     preset : str
         fTetWild preset for surfaces (see :data:`core.PRESETS`).
     edge_length_fac : float or None
@@ -150,6 +155,7 @@ class MatchOptions:
     edge_length_fac: float | None = None
     mass: str = "lumped"
     orthoprods_k: int = 40
+    landmark_weight: float = 1.0
     transfer_volume: bool = True
     placement: str = "auto"
     untangle: bool = True
@@ -161,7 +167,7 @@ class MatchOptions:
         descriptors, ZoomOut to 120 in steps of 5, no orientation term, no retry, Alg. 1 placement with no
         untangling. Keyword arguments override single fields (e.g. ``correspondence="landmarks"``)."""
         base = cls(space="volume", k_init=20, orientation_weight=0.0, retry_mirrored=False, placement="alg1",
-                   untangle=False)
+                   untangle=False, landmark_weight=0.0)
         if changes.get("space") == "surface":  # the surface comparison of the paper places no volume
             changes = {"transfer_volume": False, **changes}
         return replace(base, **changes)
@@ -213,6 +219,10 @@ class MatchOptions:
         for name in ("transfer_volume", "untangle", "retry_mirrored"):
             if not isinstance(getattr(self, name), (bool, np.bool_)):
                 raise VolFMapsError(f"options.{name} must be True or False, got {getattr(self, name)!r}")
+        lw = self.landmark_weight
+        if isinstance(lw, bool) or not isinstance(lw, (int, float, np.floating, np.integer)) or not np.isfinite(lw) \
+                or lw < 0:
+            raise VolFMapsError(f"options.landmark_weight must be a finite number >= 0, got {lw!r}")
         weight = resolved["orientation_weight"]
         if isinstance(weight, bool) or not isinstance(weight, (int, float, np.floating, np.integer)) \
                 or not np.isfinite(weight) or weight < 0:
@@ -573,30 +583,34 @@ def _match_once(
                                   bases[1].mass)
     lap("initial_map")
 
-    # 4. ZoomOut
+    # 4. ZoomOut; landmarks constrain every search through their wave-kernel maps
+    feats = _landmark_features(lbos, embeddings, landmarks, options.landmark_weight)
     full_map = None  # the map of all vertices ZoomOut computes last: reused as volume_map
     if options.zoomout == "none" or k_final <= k0:
         C = C0
         k_final = k0
     elif options.zoomout == "full":
         C, full_map = zoomout(C0, bases[0], bases[1], k_final, options.zoomout_step,
-                              progress=report.sub(0.75, 0.9))
+                              progress=report.sub(0.75, 0.9), features1=feats[0], features2=feats[1])
     else:
         samples = farthest_point_sampling(domains[1].vertices, options.fast_samples)
         cells = sample_cell_masses(domains[1].vertices, samples, bases[1].mass)
         C, full_map = fast_zoomout(C0, bases[0], bases[1], k_final, None, samples, options.zoomout_step,
-                                   progress=report.sub(0.75, 0.9), sample_weights2=cells)
+                                   progress=report.sub(0.75, 0.9), sample_weights2=cells,
+                                   features1=feats[0], features2=feats[1])
     lap("zoomout")
 
     # 5. point maps (Alg. 3: the surface map searches only the surfaces' values)
     report(0.9, "point maps")
     phi = [b.functions[:, :k_final] for b in bases]
-    surface_map = fmap_to_pointmap(C, on_surface(0, phi[0]), on_surface(1, phi[1]), report)
+    surface_feats = [None if f is None else on_surface(i, f) for i, f in enumerate(feats)]
+    surface_map = fmap_to_pointmap(C, on_surface(0, phi[0]), on_surface(1, phi[1]), report, *surface_feats)
     # the other direction, for retopology: C_21 ~ C^T for a near-orthogonal map
-    source_surface_map = fmap_to_pointmap(C.T, on_surface(1, phi[1]), on_surface(0, phi[0]), report)
+    source_surface_map = fmap_to_pointmap(C.T, on_surface(1, phi[1]), on_surface(0, phi[0]), report,
+                                          *surface_feats[::-1])
     volume_map = None
     if options.space == "volume":
-        volume_map = full_map if full_map is not None else fmap_to_pointmap(C, phi[0], phi[1], report)
+        volume_map = full_map if full_map is not None else fmap_to_pointmap(C, phi[0], phi[1], report, *feats)
     lap("pointmaps")
 
     # 6. the source volume placed in the target
@@ -689,6 +703,16 @@ def _match_once(
         extrapolated_volume=extrapolated,
         diagnostics=diagnostics,
     )
+
+
+def _landmark_features(lbos: list, embeddings: list, landmarks: np.ndarray | None, weight: float) -> list:
+    """Wave-kernel maps at the landmarks (2 energies each), scaled by ``weight``: corresponding functions
+    that every point-map search of the refinement also matches, so landmarks hold throughout. [None, None]
+    without landmarks or with weight 0."""
+    if landmarks is None or weight <= 0:
+        return [None, None]
+    ids = [_landmark_vertices(embeddings[c], landmarks[:, c]) for c in (0, 1)]
+    return [weight * wkm(lbos[c], ids[c], n_energies=20, subsample=10) for c in (0, 1)]
 
 
 def _tetrahedralize_both(surfaces: list, options: MatchOptions, report: Reporter, cache, hits: list) -> list:

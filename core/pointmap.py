@@ -106,7 +106,12 @@ def pointmap_to_fmap(
 
 
 def fmap_to_pointmap(
-    C_12: np.ndarray, phi1: np.ndarray, phi2: np.ndarray, report: Reporter | None = None
+    C_12: np.ndarray,
+    phi1: np.ndarray,
+    phi2: np.ndarray,
+    report: Reporter | None = None,
+    features1: np.ndarray | None = None,
+    features2: np.ndarray | None = None,
 ) -> np.ndarray:
     """Point map ``p2p_21`` of a functional map: nearest neighbour of ``Phi2`` rows in ``Phi1 C^T``.
 
@@ -116,6 +121,9 @@ def fmap_to_pointmap(
     phi1 : (n1, k1) float ndarray
         Shape 1's functions (only the vertices that may be matched, e.g. boundary traces).
     phi2 : (n2, k2) float ndarray
+    features1, features2 : (n1, d), (n2, d) float ndarrays, optional
+        Corresponding functions appended to both embeddings (e.g. wave-kernel maps at landmarks, so the
+        landmarks constrain every search), on the same rows as ``phi1`` and ``phi2``.
 
     Returns
     -------
@@ -123,7 +131,10 @@ def fmap_to_pointmap(
         Indices into the rows of ``phi1``.
     """
     k2, k1 = C_12.shape
-    return nearest_neighbors(phi2[:, :k2], phi1[:, :k1] @ C_12.T, report=report)
+    queries, points = phi2[:, :k2], phi1[:, :k1] @ C_12.T
+    if features1 is not None and features2 is not None:
+        queries, points = np.hstack([queries, features2]), np.hstack([points, features1])
+    return nearest_neighbors(queries, points, report=report)
 
 
 def farthest_point_sampling(

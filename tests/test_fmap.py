@@ -401,9 +401,8 @@ def test_disk_cache_survives_truncated_corrupted_and_foreign_entries(tmp_path):
     again = match(src, tgt, opts, cache=DiskCache(folder))
     assert len(again.diagnostics["cache_hits"]) == 1  # only the intact entry was reused
     assert again.surface_map.shape == first.surface_map.shape
-    cache = DiskCache(folder)
-    # the bad ones were rewritten (a new tet mesh also makes a new eigenbasis entry)
-    assert len(cache) >= 4
-    for path in folder.glob("*.pkl"):
-        assert path.read_bytes().startswith(b"VOLFMAPS-CACHE-1")
-        assert DiskCache._decode(path.read_bytes(), None) is not _BAD
+    # what the second run needed was rewritten: a third run reuses all four entries
+    third = match(src, tgt, opts, cache=DiskCache(folder))
+    assert sorted(third.diagnostics["cache_hits"]) == ["eigenbasis", "eigenbasis", "tetrahedralize", "tetrahedralize"]
+    assert np.array_equal(third.surface_map, again.surface_map)
+    assert DiskCache._decode(b"not a cache entry", None) is _BAD

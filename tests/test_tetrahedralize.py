@@ -129,7 +129,11 @@ def _kill_ftetwild_child(stop):
                 cmdline = open(f"/proc/{pid}/cmdline", "rb").read()
             except OSError:
                 continue
-            if b"_ftetwild_worker.py" in cmdline:
+            try:  # only our own child: other processes on the machine may run fTetWild too
+                parent = int(open(f"/proc/{pid}/stat").read().rsplit(")", 1)[1].split()[1])
+            except (OSError, ValueError, IndexError):
+                continue
+            if b"_ftetwild_worker.py" in cmdline and parent == os.getpid():
                 os.kill(int(pid), signal.SIGKILL)
                 return
         time.sleep(0.05)
