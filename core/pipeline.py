@@ -438,7 +438,8 @@ def match(
         return _match_once(source, target, options, progress, cancel, cache)
     cache = {} if cache is None else cache  # the retry must see the same tet meshes
     first = _match_once(source, target, options, progress, cancel, cache)
-    first_share = first.diagnostics["surface_orientation_reversed"]
+    # a map so collapsed that no face keeps a proper image scores nan: count it as fully mirrored
+    first_share = float(np.nan_to_num(first.diagnostics["surface_orientation_reversed"], nan=1.0))
     retry_options = replace(options, k_init=min(max(options.k_init, 40), options.k_final, options.n_eigen),
                             orientation_weight=options.orientation_weight or 0.01, retry_mirrored=False)
     unchanged = (retry_options.k_init, retry_options.orientation_weight) == (options.k_init, options.orientation_weight)
@@ -451,7 +452,7 @@ def match(
             progress(fraction, f"map looked mirrored, retrying: {message}")
 
     second = _match_once(source, target, retry_options, retry_progress, cancel, cache)
-    second_share = second.diagnostics["surface_orientation_reversed"]
+    second_share = float(np.nan_to_num(second.diagnostics["surface_orientation_reversed"], nan=1.0))
     kept = second if second_share < first_share else first
     kept.diagnostics["mirrored_retry"] = {
         "first_reversed": first_share, "retried": True, "retry_reversed": second_share,

@@ -223,7 +223,10 @@ class VOLFMAPS_OT_match(_PairOperator, bpy.types.Operator):
             self.report({"INFO"}, f"the first map mirrored {retry['first_reversed']:.0%} of the surface; kept the "
                                   f"{'retry' if retry['kept'] == 'retry' else 'first map'}")
         reversed_share = d.get("surface_orientation_reversed")
-        if reversed_share is not None and reversed_share > MIRRORED_SHARE:
+        if reversed_share is not None and reversed_share != reversed_share:  # nan: the map collapsed
+            self.report({"WARNING"}, f"the map collapses {payload['target']}'s surface onto a few points: add "
+                                     "landmarks (the shapes may be too symmetric to match automatically)")
+        elif reversed_share is not None and reversed_share > MIRRORED_SHARE:
             self.report({"WARNING"}, f"the map mirrors {reversed_share:.0%} of {payload['target']}'s surface "
                                      "(a left/right flip): add landmarks, or set Initial map 40 and "
                                      "Orientation term 0.01")
