@@ -54,8 +54,11 @@ def test_register_unregister_and_core_inside_blender(ext):
     assert sys.modules[f"{ext.__name__}.core"].__file__.startswith(str(ROOT))
     assert hasattr(bpy.types.Scene, "volfmaps")
     for op in ("tetrahedralize", "match", "transfer_volume", "transfer_attributes",
-               "show_correspondence", "retopologize"):
+               "show_correspondence", "retopologize", "transfer_objects"):
         assert hasattr(bpy.ops.volfmaps, op)
+    # the research options live in a subpanel, closed by default
+    advanced = bpy.types.VIEW3D_PT_volfmaps_advanced
+    assert advanced.bl_parent_id == "VIEW3D_PT_volfmaps" and "DEFAULT_CLOSED" in advanced.bl_options
 
 
 def test_manifest_is_valid_toml_with_the_public_id():

@@ -31,24 +31,11 @@ class VIEW3D_PT_volfmaps(bpy.types.Panel):
                       icon="INFO")
 
         box = layout.box()
-        box.label(text="Method", icon="SETTINGS")
-        box.prop(settings, "space")
-        box.prop(settings, "preset")
-        box.prop(settings, "edge_length")
-        box.prop(settings, "untangle")
-        box.prop(settings, "basis")
-        row = box.row(align=True)
-        row.prop(settings, "n_eigen")
-        row.prop(settings, "k_final")
-        box.prop(settings, "k_init")
-        if settings.correspondence == "auto":
-            box.prop(settings, "orientation_weight")
-            box.prop(settings, "retry_mirrored")
+        box.label(text="Match", icon="SETTINGS")
+        box.prop(settings, "preset", text="Quality")
         box.prop(settings, "correspondence")
         if settings.correspondence == "landmarks":
             box.prop(settings, "landmark_prefix")
-        box.prop(settings, "zoomout")
-        box.prop(settings, "cache_directory")
 
         box = layout.box()
         box.label(text="Run", icon="PLAY")
@@ -84,7 +71,36 @@ class VIEW3D_PT_volfmaps(bpy.types.Panel):
                 box.label(text=f"{name}: {info['tets']} tets")
 
 
-CLASSES = (VIEW3D_PT_volfmaps,)
+class VIEW3D_PT_volfmaps_advanced(bpy.types.Panel):
+    """The research options: what to match on, bases, map sizes, weights, refinement, cache."""
+
+    bl_label = "Advanced"
+    bl_idname = "VIEW3D_PT_volfmaps_advanced"
+    bl_parent_id = "VIEW3D_PT_volfmaps"
+    bl_space_type = "VIEW_3D"
+    bl_region_type = "UI"
+    bl_category = "VolFMaps"
+    bl_options = {"DEFAULT_CLOSED"}
+
+    def draw(self, context):
+        layout = self.layout
+        settings = context.scene.volfmaps
+        layout.prop(settings, "space")
+        layout.prop(settings, "edge_length")
+        layout.prop(settings, "untangle")
+        layout.prop(settings, "basis")
+        row = layout.row(align=True)
+        row.prop(settings, "n_eigen")
+        row.prop(settings, "k_final")
+        layout.prop(settings, "k_init")
+        if settings.correspondence == "auto":
+            layout.prop(settings, "orientation_weight")
+            layout.prop(settings, "retry_mirrored")
+        layout.prop(settings, "zoomout")
+        layout.prop(settings, "cache_directory")
+
+
+CLASSES = (VIEW3D_PT_volfmaps, VIEW3D_PT_volfmaps_advanced)
 
 
 register, unregister = bpy.utils.register_classes_factory(CLASSES)

@@ -31,7 +31,7 @@ class VolFMapsSettings(bpy.types.PropertyGroup):
         items=[
             ("draft", "Draft", "Coarse tet mesh: fastest (about 4 s for a 7k-vertex body)"),
             ("balanced", "Balanced", "Default tet mesh resolution (about 6 s for a 7k-vertex body)"),
-            ("fine", "Fine", "Finer tet mesh with a tighter envelope: slower, closer to the surface"),
+            ("fine", "Best", "Finer tet mesh with a tighter envelope: slower, closer to the surface"),
         ],
         default="balanced",
         description="fTetWild tetrahedralisation preset",
