@@ -117,6 +117,10 @@ class MatchOptions:
     mass : {"lumped", "consistent"}
     orthoprods_k : int
         Eigenfunctions Orthoprods multiplies (40).
+    multi_start : bool
+        Automatic matching with an automatic ``k_init``: refine initial maps of 20 and 40 and keep the one
+        that commutes best with the Laplacians (default True; False in :meth:`paper`). On FAUST, TOSCA dog
+        and TOSCA horse this picks the most accurate of the two (horse: 0.0485 -> 0.0164).
     transfer_volume : bool
         Also place the source tet mesh in the target.
     placement : {"auto", "boundary", "alg1"}
@@ -156,6 +160,7 @@ class MatchOptions:
     mass: str = "lumped"
     orthoprods_k: int = 40
     landmark_weight: float = 1.0
+    multi_start: bool = True
     transfer_volume: bool = True
     placement: str = "auto"
     untangle: bool = True
@@ -167,7 +172,7 @@ class MatchOptions:
         descriptors, ZoomOut to 120 in steps of 5, no orientation term, no retry, Alg. 1 placement with no
         untangling. Keyword arguments override single fields (e.g. ``correspondence="landmarks"``)."""
         base = cls(space="volume", k_init=20, orientation_weight=0.0, retry_mirrored=False, placement="alg1",
-                   untangle=False, landmark_weight=0.0)
+                   untangle=False, landmark_weight=0.0, multi_start=False)
         if changes.get("space") == "surface":  # the surface comparison of the paper places no volume
             changes = {"transfer_volume": False, **changes}
         return replace(base, **changes)
@@ -216,7 +221,7 @@ class MatchOptions:
             if value < (0 if name == "icp_iterations" else 1):
                 raise VolFMapsError(f"options.{name} must be a positive integer, got {value}")
             resolved[name] = int(value)
-        for name in ("transfer_volume", "untangle", "retry_mirrored"):
+        for name in ("transfer_volume", "untangle", "retry_mirrored", "multi_start"):
             if not isinstance(getattr(self, name), (bool, np.bool_)):
                 raise VolFMapsError(f"options.{name} must be True or False, got {getattr(self, name)!r}")
         lw = self.landmark_weight
@@ -290,6 +295,9 @@ class MatchResult:
         ``surface_orientation_reversed``: the share of the target surface the surface map mirrors
         (:func:`core.metrics.orientation_reversal`; above about 0.25 the map is partly flipped
         left/right: add landmarks, or use ``k_init=40, orientation_weight=0.01``).
+    lbo_bases : (Basis, Basis) or None
+        The Laplace-Beltrami bases of the two domains (the same objects as ``source_basis`` and
+        ``target_basis`` for ``basis="lbo"``).
     """
 
     surface_map: np.ndarray
@@ -308,6 +316,7 @@ class MatchResult:
     transferred_volume: TetMesh | None
     extrapolated_volume: TetMesh | None
     diagnostics: dict
+    lbo_bases: tuple | None = None
 
 
 def surface_domain(surface: TriMesh) -> tuple[TriMesh, SurfaceEmbedding | None]:
@@ -433,27 +442,80 @@ def match(
     -------
     MatchResult
     """
-    options = (options or MatchOptions()).validated()
-    if not (options.retry_mirrored and options.correspondence == "auto"):
-        return _match_once(source, target, options, progress, cancel, cache)
-    cache = {} if cache is None else cache  # the retry must see the same tet meshes
-    first = _match_once(source, target, options, progress, cancel, cache)
-    # a map so collapsed that no face keeps a proper image scores nan: count it as fully mirrored
-    first_share = float(np.nan_to_num(first.diagnostics["surface_orientation_reversed"], nan=1.0))
+    given = options or MatchOptions()
+    options = given.validated()
+    if options.correspondence == "auto" and (options.retry_mirrored or options.multi_start):
+        cache = {} if cache is None else cache  # every candidate must see the same tet meshes and bases
+    report = Reporter(progress, cancel)
+    result, options = _estimate(source, target, options, given.k_init is None, report.sub(0.0, 0.9), cache)
+    if options.transfer_volume:
+        start = time.perf_counter()
+        result.transferred_volume, result.extrapolated_volume, result.volume_map, placed = _place_stage(
+            [result.source_tets, result.target_tets], [result.source_surface, result.target_surface],
+            result.source_surface_map, result.volume_map, result.C, [result.source_basis, result.target_basis],
+            list(result.lbo_bases), result.C.shape[0], options, isinstance(source, TetMesh), report.sub(0.9, 1.0))
+        result.diagnostics.update(placed)
+        seconds = round(time.perf_counter() - start, 4)
+        result.diagnostics["timings"]["transfer_volume"] = seconds
+        result.diagnostics["total_seconds"] = round(result.diagnostics["total_seconds"] + seconds, 3)
+    result.diagnostics["options"] = options.to_dict()
+    report(1.0, "match done")
+    return result
+
+
+def _estimate(source, target, options: MatchOptions, automatic_size: bool, report: Reporter, cache) -> tuple:
+    """The correspondence (no placement yet): one estimate, or for automatic matching the best of several.
+
+    With ``multi_start`` and an automatic ``k_init``, initial maps of 20 and 40 are both refined and the one
+    whose final map commutes best with the Laplacians (``fmap_laplacian_commutativity``, no ground truth
+    needed) is kept, preferring maps that do not look mirrored; it picked the most accurate map on FAUST,
+    TOSCA dog and TOSCA horse (``docs/matching.md``). A map that still looks mirrored is matched again with
+    ``k_init`` at least 40 and the orientation term (``retry_mirrored``).
+
+    Returns
+    -------
+    result : MatchResult
+    options : MatchOptions
+        The options of the kept estimate.
+    """
+    def once(opts: MatchOptions, message: str = "") -> MatchResult:
+        sub = report if not message else Reporter(
+            None if report.progress is None else lambda f, m: report(f, f"{message}{m}"), report.cancel)
+        return _match_once(source, target, opts, sub, None, cache, place=False)
+
+    automatic = options.correspondence == "auto"
+    sizes = [options.k_init]
+    if automatic and options.multi_start and automatic_size:
+        sizes = sorted({max(2, min(k, options.k_final, options.n_eigen)) for k in (20, 40)})
+    candidates = [(replace(options, k_init=k), once(replace(options, k_init=k), f"initial map {k}: ")) for k in sizes]
+
+    def share(r: MatchResult) -> float:  # a collapsed map (nan: no face keeps a proper image) counts as mirrored
+        return float(np.nan_to_num(r.diagnostics["surface_orientation_reversed"], nan=1.0))
+
+    def rank(item) -> tuple:
+        r = item[1]
+        return (share(r) > MIRRORED_SHARE, r.diagnostics["fmap_laplacian_commutativity"])
+
+    options, first = min(candidates, key=rank)
+    if len(candidates) > 1:
+        first.diagnostics["initial_map_selection"] = {
+            str(o.k_init): {"laplacian_commutativity": r.diagnostics["fmap_laplacian_commutativity"],
+                            "orientation_reversed": r.diagnostics["surface_orientation_reversed"]}
+            for o, r in candidates}
+    if not (automatic and options.retry_mirrored):
+        return first, options
+    first_share = share(first)
     retry_options = replace(options, k_init=min(max(options.k_init, 40), options.k_final, options.n_eigen),
                             orientation_weight=options.orientation_weight or 0.01, retry_mirrored=False)
     unchanged = (retry_options.k_init, retry_options.orientation_weight) == (options.k_init, options.orientation_weight)
-    if not first_share > MIRRORED_SHARE or unchanged:
+    tried = any((o.k_init, o.orientation_weight) == (retry_options.k_init, retry_options.orientation_weight)
+                for o, _ in candidates)
+    if not first_share > MIRRORED_SHARE or unchanged or tried:
         first.diagnostics["mirrored_retry"] = {"first_reversed": first_share, "retried": False}
-        return first
-
-    def retry_progress(fraction: float, message: str) -> None:
-        if progress is not None:
-            progress(fraction, f"map looked mirrored, retrying: {message}")
-
-    second = _match_once(source, target, retry_options, retry_progress, cancel, cache)
-    second_share = float(np.nan_to_num(second.diagnostics["surface_orientation_reversed"], nan=1.0))
-    kept = second if second_share < first_share else first
+        return first, options
+    second = once(retry_options, "map looked mirrored, retrying: ")
+    second_share = share(second)
+    kept, kept_options = (second, retry_options) if second_share < first_share else (first, options)
     kept.diagnostics["mirrored_retry"] = {
         "first_reversed": first_share, "retried": True, "retry_reversed": second_share,
         "kept": "retry" if kept is second else "first",
@@ -461,7 +523,7 @@ def match(
     }
     kept.diagnostics["total_seconds"] = round(first.diagnostics["total_seconds"]
                                               + second.diagnostics["total_seconds"], 3)
-    return kept
+    return kept, kept_options
 
 
 def _match_once(
@@ -471,6 +533,7 @@ def _match_once(
     progress: ProgressCallback | None,
     cancel: CancelFlag,
     cache: dict | None,
+    place: bool = True,
 ) -> MatchResult:
     report = Reporter(progress, cancel)
     hits: list = []
@@ -617,43 +680,11 @@ def _match_once(
     # 6. the source volume placed in the target
     transferred = extrapolated = None
     diagnostics: dict = {}
-    if options.transfer_volume:
-        placement = options.placement
-        same_tets = (isinstance(source, TetMesh) and options.correspondence == "identity"
-                     and np.array_equal(tets[0].tets, tets[1].tets))
-        if placement == "auto":
-            placement = "alg1" if same_tets and options.space == "volume" else "boundary"
-        if placement == "alg1" and options.space != "volume":
-            raise VolFMapsError("placement='alg1' needs the volumetric map: use space='volume' or placement='boundary'")
-        if placement == "alg1":
-            if same_tets:  # the exact map, in the basis that transfers coordinates best (CMH)
-                cmh = [cmh_from_lbo(lbos[i], tets[i].vertices, min(k_final, lbos[i].size) - 3) for i in (0, 1)]
-                C_nm = pointmap_to_fmap(np.arange(tets[0].n_vertices), cmh[1].functions, cmh[0].functions,
-                                        cmh[0].mass)
-                transferred = connectivity_transfer(tets[0], tets[1], cmh[0], cmh[1], C_nm)
-            else:
-                p2p_12 = fmap_to_pointmap(C.T, phi[1], phi[0], report)  # each source vertex -> target
-                C_nm = pointmap_to_fmap(p2p_12, phi[1], phi[0], bases[0].mass)
-                transferred = connectivity_transfer(tets[0], tets[1], bases[0], bases[1], C_nm)
-            # Alg. 2: the source boundary fitted to the target boundary positions it maps to
-            bnd0, bnd1 = tets[0].boundary.vertex_ids, tets[1].boundary.vertex_ids
-            boundary_map = fmap_to_pointmap(C.T, phi[1][bnd1], phi[0][bnd0], report)
-            extrapolated = coordinate_extrapolation(tets[0], bases[0], tets[1].vertices[bnd1[boundary_map]])
-            diagnostics["extrapolation_flipped_tets"] = int((extrapolated.signed_volumes <= 0).sum())
-        transferred, placement_stats = _place_volume(
-            tets[0], surfaces, source_surface_map, transferred, options.untangle, lbos[0] if options.space == "volume"
-            else None, report.sub(0.92, 0.99))
-        ratio = transferred.signed_volumes / tets[0].signed_volumes
-        diagnostics.update(
-            placement=placement,
-            flipped_tets=int((ratio <= 0).sum()),
-            flipped_fraction=float((ratio <= 0).mean()),
-            volume_ratio_min=float(ratio.min()),
-            volume_ratio_max=float(ratio.max()),
-            **placement_stats,
-        )
-        if volume_map is None:  # each target tet vertex -> the source tet vertex placed nearest to it
-            volume_map = volume_map_from_placement(tets[1], transferred)
+    if options.transfer_volume and place:
+        transferred, extrapolated, volume_map, placed_diag = _place_stage(
+            tets, surfaces, source_surface_map, volume_map, C, bases, lbos, k_final, options,
+            isinstance(source, TetMesh), report)
+        diagnostics.update(placed_diag)
     lap("transfer_volume")
     k_lbo = min(k_final, lbos[0].size, lbos[1].size)
     C_lbo = C
@@ -703,7 +734,53 @@ def _match_once(
         transferred_volume=transferred,
         extrapolated_volume=extrapolated,
         diagnostics=diagnostics,
+        lbo_bases=(lbos[0], lbos[1]),
     )
+
+
+def _place_stage(tets: list, surfaces: list, source_surface_map: np.ndarray, volume_map, C: np.ndarray, bases: list,
+                 lbos: list, k_final: int, options: MatchOptions, tet_inputs: bool, report: Reporter) -> tuple:
+    """The source's tets placed in the target (Alg. 1 or from the boundary), untangled; the volume map.
+
+    Returns
+    -------
+    transferred, extrapolated : TetMesh or None
+    volume_map : (n_target_tet,) int ndarray
+    diagnostics : dict
+    """
+    diagnostics: dict = {}
+    transferred = extrapolated = None
+    placement = options.placement
+    same_tets = tet_inputs and options.correspondence == "identity" and np.array_equal(tets[0].tets, tets[1].tets)
+    if placement == "auto":
+        placement = "alg1" if same_tets and options.space == "volume" else "boundary"
+    if placement == "alg1" and options.space != "volume":
+        raise VolFMapsError("placement='alg1' needs the volumetric map: use space='volume' or placement='boundary'")
+    if placement == "alg1":
+        phi = [b.functions[:, :k_final] for b in bases]
+        if same_tets:  # the exact map, in the basis that transfers coordinates best (CMH)
+            cmh = [cmh_from_lbo(lbos[i], tets[i].vertices, min(k_final, lbos[i].size) - 3) for i in (0, 1)]
+            C_nm = pointmap_to_fmap(np.arange(tets[0].n_vertices), cmh[1].functions, cmh[0].functions, cmh[0].mass)
+            transferred = connectivity_transfer(tets[0], tets[1], cmh[0], cmh[1], C_nm)
+        else:
+            p2p_12 = fmap_to_pointmap(C.T, phi[1], phi[0], report)  # each source vertex -> target
+            C_nm = pointmap_to_fmap(p2p_12, phi[1], phi[0], bases[0].mass)
+            transferred = connectivity_transfer(tets[0], tets[1], bases[0], bases[1], C_nm)
+        # Alg. 2: the source boundary fitted to the target boundary positions it maps to
+        bnd0, bnd1 = tets[0].boundary.vertex_ids, tets[1].boundary.vertex_ids
+        boundary_map = fmap_to_pointmap(C.T, phi[1][bnd1], phi[0][bnd0], report)
+        extrapolated = coordinate_extrapolation(tets[0], bases[0], tets[1].vertices[bnd1[boundary_map]])
+        diagnostics["extrapolation_flipped_tets"] = int((extrapolated.signed_volumes <= 0).sum())
+    transferred, placement_stats = _place_volume(
+        tets[0], surfaces, source_surface_map, transferred, options.untangle,
+        lbos[0] if options.space == "volume" else None, report.sub(0.92, 0.99))
+    ratio = transferred.signed_volumes / tets[0].signed_volumes
+    diagnostics.update(placement=placement, flipped_tets=int((ratio <= 0).sum()),
+                       flipped_fraction=float((ratio <= 0).mean()), volume_ratio_min=float(ratio.min()),
+                       volume_ratio_max=float(ratio.max()), **placement_stats)
+    if volume_map is None:  # each target tet vertex -> the source tet vertex placed nearest to it
+        volume_map = volume_map_from_placement(tets[1], transferred)
+    return transferred, extrapolated, volume_map, diagnostics
 
 
 def _landmark_features(lbos: list, embeddings: list, landmarks: np.ndarray | None, weight: float) -> list:
