@@ -127,7 +127,7 @@ def place_volume(
     boundary_positions: np.ndarray,
     interior: np.ndarray | None = None,
     stiffness: sp.spmatrix | None = None,
-    anchor_weight: float = 10.0,
+    anchor_weight: float = 1.0,
     surface: TriMesh | None = None,
     progress: ProgressCallback | None = None,
     cancel: CancelFlag = None,
@@ -147,7 +147,9 @@ def place_volume(
         ``source``'s stiffness for the harmonic interior.
     anchor_weight : float
         Pull of the boundary vertices that must be freed towards their positions
-        (see :func:`core.untangling.untangle`).
+        (see :func:`core.untangling.untangle`). FAUST 089 -> 090: 1 (default) untangles in 1,035 energy
+        evaluations with the smallest volume ratio 0.19; 10 needs 2,324 and leaves 0.003; the boundary error
+        is the same (0.0175 m).
     surface : TriMesh, optional
         The target surface: freed boundary vertices are projected back onto it wherever that inverts no
         tet.

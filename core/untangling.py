@@ -119,6 +119,7 @@ def untangle(
     max_inner: int = 400,
     max_evaluations: int = 5000,
     relax_valid: bool = False,
+    stop_when_valid: bool = False,
     stats: dict | None = None,
 ) -> np.ndarray:
     """Move the free vertices of a tet mesh until no tet is inverted, keeping ``fixed`` ones in place.
@@ -151,6 +152,9 @@ def untangle(
     relax_valid : bool
         Also minimise the energy when no tet is inverted (an elastic relaxation towards the reference
         shapes); by default a valid mesh is returned unchanged.
+    stop_when_valid : bool
+        Stop after the first outer step that leaves no tet inverted, instead of waiting for the energy to
+        settle (faster; the tets are valid but less evenly shaped).
     stats : dict, optional
         Filled with ``inverted_before``, ``inverted_after``, ``det_min_before/after``, ``outer_steps``,
         ``evaluations`` and the ``volume_ratio_min/max`` after (against the scaled reference).
@@ -278,7 +282,7 @@ def untangle(
             sigma = max(1.0 - E / E_prev, 0.1)
             mu = (1.0 - sigma) * float(_chi(eps, np.array([det_min]))[0])
             eps = 2.0 * np.sqrt(mu * (mu - det_min)) if det_min < mu else 1e-10
-            if det_min > 0 and abs(E_prev - E) / E < 1e-5:
+            if det_min > 0 and (stop_when_valid or abs(E_prev - E) / E < 1e-5):
                 break
             if evaluations[0] >= max_evaluations:
                 break
