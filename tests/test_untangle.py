@@ -78,7 +78,10 @@ def test_place_volume_slides_the_boundary_where_it_forces_folds():
     placed, stats = place_volume(rest, ids, positions)
     assert stats["inverted_before"] > 0
     assert stats["inverted_after"] == 0 and _inverted(placed.vertices, rest) == 0
-    assert stats["boundary_shift_mean"] < 0.12  # stays near the given positions
+    noise = np.linalg.norm(positions - bent.vertices[ids], axis=1).mean()  # about 0.19
+    assert stats["boundary_shift_mean"] < noise  # stays near the given positions
+    # ... and ends nearer the noise-free boundary than the noisy positions it was given
+    assert np.linalg.norm(placed.vertices[ids] - bent.vertices[ids], axis=1).mean() < noise
 
 
 def test_points_through_an_affine_placement_are_exact():
