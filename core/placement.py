@@ -129,6 +129,7 @@ def place_volume(
     stiffness: sp.spmatrix | None = None,
     anchor_weight: float = 1.0,
     surface: TriMesh | None = None,
+    max_evaluations: int = 5000,
     progress: ProgressCallback | None = None,
     cancel: CancelFlag = None,
 ) -> tuple[TetMesh, dict]:
@@ -153,6 +154,9 @@ def place_volume(
     surface : TriMesh, optional
         The target surface: freed boundary vertices are projected back onto it wherever that inverts no
         tet.
+    max_evaluations : int
+        Budget of the untangling with the boundary freed (5,000 energy evaluations: bounded time inside a
+        match; :func:`core.untangling.untangle` alone allows 20,000).
     progress, cancel
         See :mod:`core.progress`.
 
@@ -197,7 +201,7 @@ def place_volume(
         freed = on_boundary.copy()
         X = untangle(X, source.tets, np.zeros(n, dtype=bool), source.vertices, report.sub(0.3, 0.9),
                      anchors=boundary_ids, anchor_positions=boundary_positions, anchor_weight=anchor_weight,
-                     stats=stats)
+                     max_evaluations=max_evaluations, stats=stats)
         if surface is not None:
             X = _project_boundary_where_valid(X, source.tets, boundary_ids, surface, rest_sign)
             _, _, off = locate_on_surface(X[boundary_ids], surface)

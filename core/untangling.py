@@ -115,9 +115,9 @@ def untangle(
     anchors: np.ndarray | None = None,
     anchor_positions: np.ndarray | None = None,
     anchor_weight: float = 1.0,
-    max_outer: int = 60,
+    max_outer: int = 500,
     max_inner: int = 400,
-    max_evaluations: int = 5000,
+    max_evaluations: int = 20000,
     relax_valid: bool = False,
     stop_when_valid: bool = False,
     stats: dict | None = None,
@@ -147,8 +147,8 @@ def untangle(
     max_outer, max_inner : int
         Outer (``eps``) steps and L-BFGS iterations per step.
     max_evaluations : int
-        Energy evaluations allowed in all (each costs about 1.4 ms per 1000 tets); past them the best
-        positions so far are returned and ``stats["inverted_after"]`` says what is left.
+        Energy evaluations allowed in all (20,000; each costs about 1.4 ms per 1,000 tets); past them the
+        best positions so far are returned and ``stats["inverted_after"]`` says what is left.
     relax_valid : bool
         Also minimise the energy when no tet is inverted (an elastic relaxation towards the reference
         shapes); by default a valid mesh is returned unchanged.
