@@ -494,7 +494,8 @@ def _estimate(source, target, options: MatchOptions, automatic_size: bool, repor
 
     def rank(item) -> tuple:
         r = item[1]
-        return (share(r) > MIRRORED_SHARE, r.diagnostics["fmap_laplacian_commutativity"])
+        commutativity = float(np.nan_to_num(r.diagnostics["fmap_laplacian_commutativity"], nan=np.inf))
+        return (share(r) > MIRRORED_SHARE, commutativity)
 
     options, first = min(candidates, key=rank)
     if len(candidates) > 1:

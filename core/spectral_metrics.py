@@ -146,7 +146,9 @@ def fmap_laplacian_commutativity(C: np.ndarray, evals_m: np.ndarray, evals_n: np
     if len(lm) != C.shape[1] or len(ln) != C.shape[0]:
         raise VolFMapsError(f"C is {C.shape} but the spectra have {len(evals_n)} and {len(evals_m)} values")
     cl = C * lm[None, :]
-    return float(np.linalg.norm(cl - ln[:, None] * C) / np.linalg.norm(cl))
+    size = np.linalg.norm(cl)
+    # a map that sends every function to a constant (a collapsed point map) has no commutativity to speak of
+    return float(np.linalg.norm(cl - ln[:, None] * C) / size) if size > 0 else float("nan")
 
 
 def boundary_trace_reconstruction_error(
