@@ -196,7 +196,7 @@ def place_volume(
     # 3.0e-4 against 6.0e-4), and it unfolds what the held boundary allows
     if not (bad & on_boundary[source.tets].all(axis=1)).any():
         X = untangle(X, source.tets, on_boundary, source.vertices, report.sub(0.0, 0.3), max_outer=10,
-                     relax_valid=True, stats=stats)
+                     max_evaluations=min(1000, max_evaluations), relax_valid=True, stats=stats)
     if stats["inverted_after"] > 0:  # the boundary slides: free, pulled towards the surface
         freed = on_boundary.copy()
         X = untangle(X, source.tets, np.zeros(n, dtype=bool), source.vertices, report.sub(0.3, 0.9),
