@@ -72,6 +72,12 @@ _POLL = 0.1
 _WORKER = os.path.join(os.path.dirname(os.path.abspath(__file__)), "_ftetwild_worker.py")
 
 
+def _time_limit(n_faces: int) -> float:
+    """Seconds fTetWild may take: 60 s plus 2 ms per input face (FAUST's 13.8k faces: 88 s; it needs
+    about 7 s; a 220k-face body needed 232 s of the 500 allowed)."""
+    return 60.0 + 0.002 * n_faces
+
+
 def _run_ftetwild(vertices: np.ndarray, faces: np.ndarray, options: dict, report: Reporter):
     """fTetWild in a child process (``_ftetwild_worker.py``): (V, T) arrays, or a clear error."""
     import json
@@ -84,13 +90,22 @@ def _run_ftetwild(vertices: np.ndarray, faces: np.ndarray, options: dict, report
         env = dict(os.environ, PYTHONPATH=os.pathsep.join(p for p in sys.path if p))
         proc = subprocess.Popen([sys.executable, _WORKER, source, destination], cwd=scratch, env=env,
                                 stdin=subprocess.DEVNULL, stdout=subprocess.DEVNULL, stderr=subprocess.PIPE)
+        limit = _time_limit(len(faces))
+        started = time.perf_counter()
         try:
             while proc.poll() is None:
                 try:
                     proc.wait(_POLL)
                 except subprocess.TimeoutExpired:
                     report.check()
-        except BaseException:  # cancelled (or interrupted): the child goes too
+                    if time.perf_counter() - started > limit:
+                        raise TetrahedralizationError(
+                            f"fTetWild did not finish within {limit:.0f} s on this {len(faces)}-face surface, far "
+                            "longer than a surface of that size needs (it happens on soups of intersecting "
+                            "triangles); it was stopped and nothing was changed. Repair the surface (remesh, "
+                            "or close and merge its pieces) or try preset='draft'"
+                        ) from None
+        except BaseException:  # cancelled, timed out or interrupted: the child goes too
             proc.kill()
             proc.wait()
             raise
