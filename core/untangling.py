@@ -45,8 +45,12 @@ def _chi(eps: float, det: np.ndarray) -> np.ndarray:
         return np.where(det > 0, 0.5 * (det + root), 0.5 * eps * eps / (root - det))
 
 
-def _reference_gradients(reference: np.ndarray, tets: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+def _reference_gradients(
+    reference: np.ndarray, tets: np.ndarray, regular: bool = False
+) -> tuple[np.ndarray, np.ndarray]:
     """Per-tet gradients of the 4 barycentric functions on the reference shape, and its volumes.
+
+    With ``regular`` every tet's reference is a regular tet of the mean (unsigned) reference volume.
 
     Returns
     -------
@@ -58,7 +62,7 @@ def _reference_gradients(reference: np.ndarray, tets: np.ndarray) -> tuple[np.nd
     edges = p[:, 1:] - p[:, :1]  # (T, 3, 3): rows are the edge vectors
     volumes = np.linalg.det(edges) / 6.0
     mean = float(np.mean(np.abs(volumes))) if len(volumes) else 1.0
-    bad = np.abs(volumes) <= DEGENERATE_REFERENCE * max(mean, 1e-300)
+    bad = np.ones(len(volumes), dtype=bool) if regular else np.abs(volumes) <= DEGENERATE_REFERENCE * max(mean, 1e-300)
     if bad.any():  # a regular tet of the mean volume stands in for a flat reference tet
         a = np.cbrt(mean * 6.0 * np.sqrt(2.0))
         regular = a * np.array([[0.5, 0.0, -0.5 / np.sqrt(2.0)], [-0.5, 0.0, -0.5 / np.sqrt(2.0)],
@@ -191,14 +195,14 @@ def untangle(
         keep = ~fixed_mask[anchors]
         anchors, anchor_positions = anchors[keep], anchor_positions[keep]
 
-    # positive reference orientation per tet: swapping two corners flips reference and current alike
-    ref_vol = tet_signed_volumes(ref, tets)
-    if reference_vertices is None:
-        flip = ref_vol < 0 if ref_vol.sum() >= 0 else ref_vol > 0
-    else:
-        flip = ref_vol < 0
+    # positive reference orientation per tet: swapping two corners flips reference and current alike. Without
+    # a reference, the input's majority orientation counts as positive and every tet's reference shape is a
+    # regular tet of the mean volume (the input's own shape would make an inverted tet its own reference)
     tets = tets.copy()
+    ref_vol = tet_signed_volumes(ref, tets)
+    flip = np.full(len(tets), ref_vol.sum() < 0) if reference_vertices is None else ref_vol < 0
     tets[flip, 0], tets[flip, 1] = tets[flip, 1], tets[flip, 0].copy()
+    regular = reference_vertices is None
 
     # units: the current volume, and the mean reference tet of volume 1
     cur_vol = tet_signed_volumes(X0, tets)
@@ -211,7 +215,7 @@ def untangle(
     centre = X0.mean(axis=0)
     unit = np.cbrt(total / max(len(tets), 1))
     ref_scale = np.cbrt(total / ref_total) / unit
-    G, w = _reference_gradients((ref - ref.mean(axis=0)) * ref_scale, tets)
+    G, w = _reference_gradients((ref - ref.mean(axis=0)) * ref_scale, tets, regular)
     X = (X0 - centre) / unit
     free = ~fixed_mask
     free_ids = np.flatnonzero(free)
@@ -291,6 +295,8 @@ def untangle(
         out[free] = x.reshape(-1, 3) * unit + centre
     # tets are ordered so that the reference is positive: a ratio <= 0 is an inverted tet
     scaled_ref = np.abs(tet_signed_volumes(ref, tets)) * (ref_scale * unit) ** 3
+    if regular:
+        scaled_ref = np.full(len(tets), float(scaled_ref.mean()) if len(tets) else 1.0)
     with np.errstate(divide="ignore", invalid="ignore"):
         ratio = np.where(scaled_ref > 0, tet_signed_volumes(out, tets) / scaled_ref, 0.0)
     info.update(inverted_after=int((ratio <= 0).sum()), det_min_after=float(ratio.min()) if len(ratio) else 0.0,

@@ -130,3 +130,18 @@ def test_transfer_points_needs_a_placed_volume():
         transferred_volume = TetMesh(mesh.vertices * 2.0, mesh.tets)
 
     assert np.allclose(transfer_points(Result(), np.array([[0.5, 0.5, 0.5]])), [[1.0, 1.0, 1.0]])
+
+
+def test_without_a_reference_the_majority_orientation_counts_and_folds_are_undone():
+    """No reference: the input's majority orientation is positive (here negative-wound, as the cactus data),
+    and the inverted minority is unfolded towards regular tets."""
+    mesh = box_tet_mesh(8)
+    mirrored = TetMesh(mesh.vertices * [-1.0, 1.0, 1.0], mesh.tets)  # every tet negatively oriented
+    V, fixed = _scrambled(mirrored, 0.6, seed=5)
+    signs = np.sign(tet_signed_volumes(V, mirrored.tets))
+    assert 0 < (signs > 0).sum() < 0.5 * mirrored.n_tets  # a minority of folds against the majority
+    stats = {}
+    out = untangle(V, mirrored.tets, fixed, stats=stats)
+    assert stats["inverted_before"] == int((signs > 0).sum())
+    assert stats["inverted_after"] == 0
+    assert (tet_signed_volumes(out, mirrored.tets) < 0).all()
