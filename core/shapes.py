@@ -196,10 +196,8 @@ def deform_with_surface(tet_mesh: TetMesh, surface: TriMesh, deformed_vertices: 
     TetMesh
         Same tets, new vertex positions (a few tets may invert where the interior folds).
     """
-    import scipy.sparse.linalg as sla
-
     from .errors import MeshError
-    from .operators import tet_cotangent_stiffness
+    from .placement import harmonic_interior
     from .tetrahedralize import locate_on_surface
 
     deformed_vertices = np.asarray(deformed_vertices, dtype=np.float64)
@@ -210,11 +208,4 @@ def deform_with_surface(tet_mesh: TetMesh, surface: TriMesh, deformed_vertices: 
     bnd = tet_mesh.boundary.vertex_ids
     face, weights, _ = locate_on_surface(tet_mesh.vertices[bnd], surface)
     moved = np.einsum("ij,ijk->ik", weights, deformed_vertices[surface.faces[face]])
-    interior = np.setdiff1d(np.arange(tet_mesh.n_vertices), bnd)
-    X = tet_mesh.vertices.copy()
-    X[bnd] = moved
-    if len(interior):
-        S = tet_cotangent_stiffness(tet_mesh.vertices, tet_mesh.tets).tocsr()
-        rhs = -(S[interior][:, bnd] @ moved)
-        X[interior] = sla.splu(S[interior][:, interior].tocsc()).solve(rhs)
-    return TetMesh(X, tet_mesh.tets)
+    return TetMesh(harmonic_interior(tet_mesh, bnd, moved), tet_mesh.tets)
