@@ -481,7 +481,7 @@ def _estimate(source, target, options: MatchOptions, automatic_size: bool, repor
     def once(opts: MatchOptions, message: str = "") -> MatchResult:
         sub = report if not message else Reporter(
             None if report.progress is None else lambda f, m: report(f, f"{message}{m}"), report.cancel)
-        return _match_once(source, target, opts, sub, None, cache, place=False)
+        return _match_once(source, target, opts, sub, None, cache)
 
     automatic = options.correspondence == "auto"
     sizes = [options.k_init]
@@ -534,8 +534,8 @@ def _match_once(
     progress: ProgressCallback | None,
     cancel: CancelFlag,
     cache: dict | None,
-    place: bool = True,
 ) -> MatchResult:
+    """One estimate of the correspondence, without the placed volume (:func:`_place_stage` adds it)."""
     report = Reporter(progress, cancel)
     hits: list = []
     timings: dict[str, float] = {}
@@ -678,15 +678,7 @@ def _match_once(
         volume_map = full_map if full_map is not None else fmap_to_pointmap(C, phi[0], phi[1], report, *feats)
     lap("pointmaps")
 
-    # 6. the source volume placed in the target
-    transferred = extrapolated = None
     diagnostics: dict = {}
-    if options.transfer_volume and place:
-        transferred, extrapolated, volume_map, placed_diag = _place_stage(
-            tets, surfaces, source_surface_map, volume_map, C, bases, lbos, k_final, options,
-            isinstance(source, TetMesh), report)
-        diagnostics.update(placed_diag)
-    lap("transfer_volume")
     k_lbo = min(k_final, lbos[0].size, lbos[1].size)
     C_lbo = C
     if options.basis != "lbo":  # the map in the LBO basis, from the map between the domains' vertices
@@ -732,8 +724,8 @@ def _match_once(
         target_basis=bases[1],
         source_embedding=embeddings[0],
         target_embedding=embeddings[1],
-        transferred_volume=transferred,
-        extrapolated_volume=extrapolated,
+        transferred_volume=None,
+        extrapolated_volume=None,
         diagnostics=diagnostics,
         lbo_bases=(lbos[0], lbos[1]),
     )
