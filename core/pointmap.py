@@ -28,6 +28,9 @@ __all__ = [
 #: scipy's takes 17 s on 2 threads, the BLAS search 3.3 s (``bench/bench_nearest_neighbors.py``).
 KDTREE_MAX_DIM = 8
 
+#: Brute-force searches of more query x point pairs than this run their products in float32.
+FLOAT32_SEARCH_MIN = 4_000_000
+
 
 def nearest_neighbors(
     queries: np.ndarray, points: np.ndarray, chunk: int | None = None, report: Reporter | None = None
@@ -53,7 +56,7 @@ def nearest_neighbors(
         return cKDTree(points).query(queries, workers=-1)[1].astype(np.int64)
     # large searches run the products in float32 (twice the BLAS speed; distances of unit-scale
     # spectral embeddings stay resolved to ~1e-7, far below the gaps that decide a match)
-    dtype = np.float32 if len(queries) * len(points) > 200_000_000 else np.float64
+    dtype = np.float32 if len(queries) * len(points) > FLOAT32_SEARCH_MIN else np.float64
     points = points.astype(dtype, copy=False)
     queries = queries.astype(dtype, copy=False)
     sq = np.einsum("ij,ij->i", points, points)

@@ -23,6 +23,7 @@ from __future__ import annotations
 
 import numpy as np
 import scipy.optimize as opt
+import scipy.sparse as sp
 
 from .errors import VolFMapsError
 from .mesh import tet_signed_volumes
@@ -106,6 +107,15 @@ def _as_fixed_mask(fixed, n: int) -> np.ndarray:
     mask = np.zeros(n, dtype=bool)
     mask[arr] = True
     return mask
+
+
+def _cross(a: np.ndarray, b: np.ndarray) -> np.ndarray:
+    """Row-wise cross product of two (T, 3) arrays (``np.cross`` without its per-call overhead)."""
+    out = np.empty_like(a)
+    out[:, 0] = a[:, 1] * b[:, 2] - a[:, 2] * b[:, 1]
+    out[:, 1] = a[:, 2] * b[:, 0] - a[:, 0] * b[:, 2]
+    out[:, 2] = a[:, 0] * b[:, 1] - a[:, 1] * b[:, 0]
+    return out
 
 
 def untangle(
@@ -227,38 +237,44 @@ def untangle(
         a_weight = float(anchor_weight) * np.full(len(anchors), 1.0)
     else:
         a_pos = a_slot = a_weight = None
-    flat = tets.ravel()
     evaluations = [0]
+    # J = sum_c x_c (x) G_c as sparse products: rows e*T + t of ``D`` give column e of tet t's Jacobian
+    T_count = len(tets)
+    rows = (np.arange(3)[:, None, None] * T_count + np.arange(T_count)[None, :, None]).repeat(4, axis=2)
+    D = sp.csr_matrix((G.transpose(2, 0, 1).ravel(), (rows.ravel(), np.tile(tets, (3, 1, 1)).ravel())),
+                      shape=(3 * T_count, n))
+    D_free = D[:, free_ids].tocsr()
+    D_free_T = D_free.T.tocsr()
+    J_fixed = D[:, np.flatnonzero(fixed_mask)] @ X[fixed_mask] if fixed_mask.any() else 0.0
 
-    def jacobians(Xfull: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-        J = np.matmul(Xfull[tets].transpose(0, 2, 1), G)  # (T, 3, 3): row d is the gradient of x_d
-        K = np.empty_like(J)
-        for row, (a, b) in enumerate(((1, 2), (2, 0), (0, 1))):  # cofactor rows: J_a x J_b
-            K[:, row] = np.cross(J[:, a], J[:, b])
-        det = (J[:, 0] * K[:, 0]).sum(axis=1)
-        return J, K, det
+    def jacobians_of_free(x: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        Y = D_free @ x.reshape(-1, 3) + J_fixed
+        c0, c1, c2 = Y[:T_count], Y[T_count:2 * T_count], Y[2 * T_count:]  # (T, 3): column e, rows d
+        # cofactor matrix K (K[t, d, e] = d det / d J[t, d, e]) column by column: K_col0 = c1 x c2, ...
+        k0, k1, k2 = _cross(c1, c2), _cross(c2, c0), _cross(c0, c1)
+        det = np.einsum("ij,ij->i", c0, k0)
+        return (c0, c1, c2), (k0, k1, k2), det
+
+    def jacobians(Xfull: np.ndarray) -> tuple[tuple, tuple, np.ndarray]:
+        return jacobians_of_free(Xfull[free].ravel())
 
     def energy(x: np.ndarray, eps: float) -> tuple[float, np.ndarray]:
         evaluations[0] += 1
         if evaluations[0] % 16 == 0:
             report.check()
-        Xfull = X.copy()
-        Xfull[free] = x.reshape(-1, 3)
-        J, K, det = jacobians(Xfull)
+        cols, cof, det = jacobians_of_free(x)
         c1 = _chi(eps, det)
         c2 = np.cbrt(c1) ** 2
         c3 = 0.5 + det / (2.0 * np.sqrt(eps * eps + det * det))
-        f = (J * J).sum(axis=(1, 2)) / c2
+        f = sum(np.einsum("ij,ij->i", c, c) for c in cols) / c2
         g = (1.0 + det * det) / c1
         F = float(np.dot((1.0 - THETA) * f + THETA * g, w))
-        a = (2.0 * (1.0 - THETA) * w / c2)[:, None, None]
-        b = (w * ((1.0 - THETA) * (-2.0 * f * c3 / (3.0 * c1)) + THETA * (2.0 * det - g * c3) / c1))[:, None, None]
-        dJ = a * J + b * K
-        per_corner = np.matmul(G, dJ.transpose(0, 2, 1)).reshape(-1, 3)  # (T*4, 3)
-        grad = np.column_stack([np.bincount(flat, weights=per_corner[:, d], minlength=n) for d in range(3)])
-        grad = grad[free]
+        a = (2.0 * (1.0 - THETA) * w / c2)[:, None]
+        b = (w * ((1.0 - THETA) * (-2.0 * f * c3 / (3.0 * c1)) + THETA * (2.0 * det - g * c3) / c1))[:, None]
+        dY = np.concatenate([a * c + b * k for c, k in zip(cols, cof)])
+        grad = D_free_T @ dY
         if a_slot is not None:
-            diff = Xfull[anchors] - a_pos
+            diff = x.reshape(-1, 3)[a_slot] - a_pos
             F += float(np.dot(a_weight, np.einsum("ij,ij->i", diff, diff)))
             np.add.at(grad, a_slot, 2.0 * a_weight[:, None] * diff)
         return F, grad.ravel()
