@@ -32,6 +32,7 @@ from .mesh import TetMesh, TriMesh
 from .metrics import MIRRORED_SHARE, _enclosed_volume, orientation_reversal
 from .operators import surface_mass
 from .placement import (
+    _project_boundary_where_valid,
     boundary_positions,
     harmonic_interior,
     place_volume,
@@ -39,7 +40,7 @@ from .placement import (
     volume_map_from_placement,
 )
 from .pointmap import farthest_point_sampling, fmap_to_pointmap, pointmap_to_fmap, sample_cell_masses
-from .progress import CancelFlag, ProgressCallback, Reporter
+from .progress import CancelFlag, ProgressCallback, Reporter, _is_cancelled
 from .spectral_metrics import fmap_laplacian_commutativity, fmap_orthogonality
 from .tetrahedralize import (
     PRESETS,
@@ -131,6 +132,11 @@ class MatchOptions:
     untangle : bool
         Remove every inverted tet of the placed volume (:func:`core.untangling.untangle`; default True).
         ``diagnostics`` report the inverted tets before and after.
+    working_vertices : int or None
+        Surfaces with more vertices are matched on proxies decimated to about this many (quadric error,
+        :mod:`core.proxy`), tetrahedralised from the proxies, and the point maps lifted back to every input
+        vertex in linear time; the tets and bases then cost the same at any input resolution. Default
+        8,000 (FAUST's 6,890 are matched as they are); None matches at full resolution, as the paper does.
     retry_mirrored : bool
         With ``correspondence="auto"``: when the surface map looks mirrored
         (``diagnostics["surface_orientation_reversed"]`` above :data:`core.metrics.MIRRORED_SHARE`),
@@ -165,6 +171,7 @@ class MatchOptions:
     placement: str = "auto"
     untangle: bool = True
     retry_mirrored: bool = True
+    working_vertices: int | None = 8000
 
     @classmethod
     def paper(cls, **changes) -> MatchOptions:
@@ -172,7 +179,7 @@ class MatchOptions:
         descriptors, ZoomOut to 120 in steps of 5, no orientation term, no retry, Alg. 1 placement with no
         untangling. Keyword arguments override single fields (e.g. ``correspondence="landmarks"``)."""
         base = cls(space="volume", k_init=20, orientation_weight=0.0, retry_mirrored=False, placement="alg1",
-                   untangle=False, landmark_weight=0.0, multi_start=False)
+                   untangle=False, landmark_weight=0.0, multi_start=False, working_vertices=None)
         if changes.get("space") == "surface":  # the surface comparison of the paper places no volume
             changes = {"transfer_volume": False, **changes}
         return replace(base, **changes)
@@ -221,6 +228,9 @@ class MatchOptions:
             if value < (0 if name == "icp_iterations" else 1):
                 raise VolFMapsError(f"options.{name} must be a positive integer, got {value}")
             resolved[name] = int(value)
+        wv = self.working_vertices
+        if wv is not None and (isinstance(wv, bool) or not isinstance(wv, (int, np.integer)) or wv < 100):
+            raise VolFMapsError(f"options.working_vertices must be None or an integer >= 100, got {wv!r}")
         for name in ("transfer_volume", "untangle", "retry_mirrored", "multi_start"):
             if not isinstance(getattr(self, name), (bool, np.bool_)):
                 raise VolFMapsError(f"options.{name} must be True or False, got {getattr(self, name)!r}")
@@ -447,7 +457,22 @@ def match(
     if options.correspondence == "auto" and (options.retry_mirrored or options.multi_start):
         cache = {} if cache is None else cache  # every candidate must see the same tet meshes and bases
     report = Reporter(progress, cancel)
-    result, options = _estimate(source, target, options, given.k_init is None, report.sub(0.0, 0.9), cache)
+    wall = time.perf_counter()
+    if _needs_proxies(source, target, options):
+        return _match_on_proxies(source, target, given, options, report, cache, wall)
+    volumes = None
+    if options.transfer_volume and options.space == "surface" and isinstance(source, TriMesh) \
+            and isinstance(target, TriMesh):
+        # the surface correspondence needs no tets: fTetWild runs meanwhile, in its child processes
+        volumes = _BackgroundTetrahedralization([source, target], options, cancel, cache)
+    try:
+        result, options = _estimate(source, target, options, given.k_init is None, report.sub(0.0, 0.9), cache)
+        if volumes is not None:
+            report(0.9, "waiting for the tetrahedralisation")
+            volumes.collect_into(result)
+    finally:
+        if volumes is not None:
+            volumes.stop()
     if options.transfer_volume:
         start = time.perf_counter()
         result.transferred_volume, result.extrapolated_volume, result.volume_map, placed = _place_stage(
@@ -457,10 +482,59 @@ def match(
         result.diagnostics.update(placed)
         seconds = round(time.perf_counter() - start, 4)
         result.diagnostics["timings"]["transfer_volume"] = seconds
-        result.diagnostics["total_seconds"] = round(result.diagnostics["total_seconds"] + seconds, 3)
+    result.diagnostics["total_seconds"] = round(time.perf_counter() - wall, 3)  # stages may overlap
     result.diagnostics["options"] = options.to_dict()
     report(1.0, "match done")
     return result
+
+
+def _needs_proxies(source, target, options: MatchOptions) -> bool:
+    return (options.working_vertices is not None and isinstance(source, TriMesh) and isinstance(target, TriMesh)
+            and max(source.n_vertices, target.n_vertices) > options.working_vertices)
+
+
+def _match_on_proxies(source: TriMesh, target: TriMesh, given: MatchOptions, options: MatchOptions,
+                      report: Reporter, cache, wall: float) -> MatchResult:
+    """:func:`match` on working-resolution proxies (:mod:`core.proxy`), its point maps lifted to the inputs."""
+    from .proxy import compose, embed_on_tets, lift_vertex_map, make_proxies, proxy_landmarks
+
+    report(0.0, f"decimating to about {options.working_vertices} vertices")
+    start = time.perf_counter()
+    proxies = make_proxies(source, target, options.working_vertices, options.correspondence == "identity")
+    inner = replace(given, working_vertices=None)
+    if options.landmarks is not None:
+        inner = replace(inner, landmarks=proxy_landmarks(options.landmarks, proxies))
+    decimated = time.perf_counter() - start
+    r = match(proxies[0].surface, proxies[1].surface, inner, report.sub(0.05, 0.95), report.cancel, cache)
+    report(0.95, "lifting the maps to full resolution")
+    start = time.perf_counter()
+    r.surface_map = lift_vertex_map(r.surface_map, proxies[1], target, proxies[0], source)
+    r.source_surface_map = lift_vertex_map(r.source_surface_map, proxies[0], source, proxies[1], target)
+    if options.space == "volume":
+        r.source_embedding, r.target_embedding = (embed_on_tets(m, t) for m, t in
+                                                  ((source, r.source_tets), (target, r.target_tets)))
+    else:
+        r.source_embedding = compose(proxies[0].embedding, r.source_embedding)
+        r.target_embedding = compose(proxies[1].embedding, r.target_embedding)
+    r.source_surface, r.target_surface = source, target
+    if r.transferred_volume is not None and options.untangle and r.diagnostics.get("placement") == "boundary":
+        placed = r.transferred_volume  # on the target's proxy: moved onto the input wherever no tet inverts
+        rest_sign = np.sign(r.source_tets.signed_volumes)
+        r.transferred_volume = TetMesh(_project_boundary_where_valid(
+            placed.vertices, placed.tets, placed.boundary.vertex_ids, target, rest_sign), placed.tets)
+    d = r.diagnostics
+    d["sizes"].update(source_surface_vertices=source.n_vertices, target_surface_vertices=target.n_vertices)
+    d["surface_orientation_reversed"] = orientation_reversal(r.surface_map, source, target)
+    d["proxy"] = {"working_vertices": options.working_vertices, "source_vertices": proxies[0].surface.n_vertices,
+                  "target_vertices": proxies[1].surface.n_vertices,
+                  "source_distance_max": float(proxies[0].embedding.distance.max()),
+                  "target_distance_max": float(proxies[1].embedding.distance.max())}
+    d["timings"] = {"decimate": round(decimated, 4), **d["timings"],
+                    "lift": round(time.perf_counter() - start, 4)}
+    d["total_seconds"] = round(time.perf_counter() - wall, 3)
+    d["options"] = options.to_dict()
+    report(1.0, "match done")
+    return r
 
 
 def _estimate(source, target, options: MatchOptions, automatic_size: bool, report: Reporter, cache) -> tuple:
@@ -563,7 +637,7 @@ def _match_once(
             embeddings = [embed_surface(s, t) for s, t in zip(surfaces, tets)]
     else:
         surfaces = [source, target]
-        if options.space == "volume" or options.transfer_volume:
+        if options.space == "volume":  # for the surface correspondence, match() tetrahedralises meanwhile
             found = _tetrahedralize_both(surfaces, options, report.sub(0.0, 0.3), cache, hits)
             tets = [t for t, _ in found]
             if options.space == "volume":
@@ -784,6 +858,51 @@ def _landmark_features(lbos: list, embeddings: list, landmarks: np.ndarray | Non
         return [None, None]
     ids = [_landmark_vertices(embeddings[c], landmarks[:, c]) for c in (0, 1)]
     return [weight * wkm(lbos[c], ids[c], n_energies=20, subsample=10) for c in (0, 1)]
+
+
+class _BackgroundTetrahedralization:
+    """Both shapes tetrahedralised in a thread (each fTetWild in its own child process) while the caller
+    computes the surface correspondence; :meth:`stop` ends the children when the caller fails or is
+    cancelled."""
+
+    def __init__(self, surfaces: list, options: MatchOptions, cancel: CancelFlag, cache) -> None:
+        import threading
+
+        self._stop = threading.Event()
+        self._hits: list = []
+        self._value = self._error = None
+        self._seconds = 0.0
+
+        def stopped() -> bool:
+            return self._stop.is_set() or _is_cancelled(cancel)
+
+        def run() -> None:
+            start = time.perf_counter()
+            try:
+                self._value = _tetrahedralize_both(surfaces, options, Reporter(None, stopped), cache, self._hits)
+            except BaseException as exc:  # handed to the caller's thread by collect_into
+                self._error = exc
+            self._seconds = time.perf_counter() - start
+
+        self._thread = threading.Thread(target=run, name="volfmaps-tetrahedralize", daemon=True)
+        self._thread.start()
+
+    def collect_into(self, result: MatchResult) -> None:
+        """Wait for the tets and put them, their sizes, timing and cache hits into ``result``."""
+        self._thread.join()
+        if self._error is not None:
+            raise self._error
+        result.source_tets, result.target_tets = (t for t, _ in self._value)
+        sizes = result.diagnostics["sizes"]
+        for name, mesh in (("source", result.source_tets), ("target", result.target_tets)):
+            sizes[f"{name}_tet_vertices"], sizes[f"{name}_tets"] = mesh.n_vertices, mesh.n_tets
+        result.diagnostics["timings"]["tetrahedralize"] = round(self._seconds, 4)
+        result.diagnostics["timings"]["tetrahedralize_overlapped"] = True
+        result.diagnostics["cache_hits"] = self._hits + result.diagnostics["cache_hits"]
+
+    def stop(self) -> None:
+        self._stop.set()
+        self._thread.join()
 
 
 def _tetrahedralize_both(surfaces: list, options: MatchOptions, report: Reporter, cache, hits: list) -> list:

@@ -6,7 +6,7 @@ import numpy as np
 
 from .mesh import TetMesh, TriMesh
 
-__all__ = ["box_tet_mesh", "ball_tet_mesh", "icosphere", "box_surface", "twisted_bar"]
+__all__ = ["box_tet_mesh", "ball_tet_mesh", "icosphere", "box_surface", "subdivide", "twisted_bar"]
 
 # Kuhn (Freudenthal) split of the unit cube into six tets sharing the diagonal 0-7;
 # corners are numbered by bits (x, y, z) = (c & 1, c >> 1 & 1, c >> 2 & 1).
@@ -74,6 +74,44 @@ def ball_tet_mesh(resolution: int = 8, radius: float = 1.0) -> TetMesh:
     return TetMesh(p * scale[:, None] * radius, cube.tets).oriented()
 
 
+def _midpoint_split(v: np.ndarray, f: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """Every triangle split into four at its edge midpoints; the old vertices keep their ids."""
+    edges = np.sort(np.concatenate([f[:, [0, 1]], f[:, [1, 2]], f[:, [2, 0]]]), axis=1)
+    uniq, inverse = np.unique(edges, axis=0, return_inverse=True)
+    inverse = inverse.ravel()
+    mids = 0.5 * (v[uniq[:, 0]] + v[uniq[:, 1]])
+    m = inverse.reshape(3, -1).T + len(v)  # midpoints of edges 01, 12, 20 per face
+    f = np.concatenate([
+        np.column_stack([f[:, 0], m[:, 0], m[:, 2]]),
+        np.column_stack([f[:, 1], m[:, 1], m[:, 0]]),
+        np.column_stack([f[:, 2], m[:, 2], m[:, 1]]),
+        m,
+    ])
+    return np.vstack([v, mids]), f
+
+
+def subdivide(surface: TriMesh, times: int = 1) -> TriMesh:
+    """Midpoint subdivision (the shape is unchanged, each face becomes four).
+
+    Two meshes with one connectivity stay in vertex-to-vertex correspondence, and the input's vertices keep
+    their ids: dense test pairs with a known map (FAUST subdivided twice has 110,210 vertices).
+
+    Parameters
+    ----------
+    surface : TriMesh
+    times : int
+
+    Returns
+    -------
+    TriMesh
+        ``surface.n_vertices + n_edges`` vertices after one step.
+    """
+    v, f = surface.vertices, surface.faces
+    for _ in range(int(times)):
+        v, f = _midpoint_split(v, f)
+    return TriMesh(v, f)
+
+
 def icosphere(subdivisions: int = 3, radius: float = 1.0) -> TriMesh:
     """A geodesic sphere: an icosahedron subdivided ``subdivisions`` times, outward oriented.
 
@@ -100,20 +138,7 @@ def icosphere(subdivisions: int = 3, radius: float = 1.0) -> TriMesh:
         dtype=np.int64,
     )
     for _ in range(subdivisions):
-        edges = np.sort(np.concatenate([f[:, [0, 1]], f[:, [1, 2]], f[:, [2, 0]]]), axis=1)
-        uniq, inverse = np.unique(edges, axis=0, return_inverse=True)
-        inverse = inverse.ravel()
-        mids = 0.5 * (v[uniq[:, 0]] + v[uniq[:, 1]])
-        m = inverse.reshape(3, -1).T + len(v)  # midpoints of edges 01, 12, 20 per face
-        v = np.vstack([v, mids])
-        f = np.concatenate(
-            [
-                np.column_stack([f[:, 0], m[:, 0], m[:, 2]]),
-                np.column_stack([f[:, 1], m[:, 1], m[:, 0]]),
-                np.column_stack([f[:, 2], m[:, 2], m[:, 1]]),
-                m,
-            ]
-        )
+        v, f = _midpoint_split(v, f)
     v = v / np.linalg.norm(v, axis=1, keepdims=True) * radius
     return TriMesh(v, f)
 

@@ -92,6 +92,8 @@ def test_paper_settings_are_sec_h_and_the_defaults_are_the_product():
     assert (paper.space, paper.k_init, paper.k_final, paper.zoomout_step, paper.n_eigen) == ("volume", 20, 120, 5, 200)
     assert (paper.orientation_weight, paper.retry_mirrored, paper.placement, paper.untangle) == (0.0, False, "alg1",
                                                                                                  False)
+    assert paper.working_vertices is None  # the paper matches at full resolution
+    assert MatchOptions().working_vertices == 8000
     product = MatchOptions().validated()
     assert (product.space, product.k_init, product.orientation_weight) == ("surface", 40, 0.01)
     assert product.retry_mirrored and product.untangle

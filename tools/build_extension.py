@@ -7,7 +7,7 @@ one interpreter, so every platform gets two zips with their own ``blender_versio
     dist/volfmaps-0.1.0-blender5.1-linux_x64.zip     (cp313 wheels, Blender 5.1 and later)
     ... windows_x64, macos_arm64
 
-Wheels (scipy, pytetwild, threadpoolctl; never numpy, which Blender ships) come from PyPI with
+Wheels (scipy, pytetwild, fast-simplification, threadpoolctl; never numpy, which Blender ships) come from PyPI with
 ``pip download --only-binary``. Each zip is built and then validated with Blender's own
 ``blender_ext.py`` from the bpy wheel of the running interpreter.
 
@@ -32,12 +32,12 @@ VARIANTS = {
     "5.1": {"python": "3.13", "min": "5.1.0", "max": None, "scipy": "1.16.3"},
 }
 PLATFORMS = {
-    "linux-x64": ["manylinux_2_17_x86_64", "manylinux2014_x86_64"],
+    "linux-x64": ["manylinux_2_17_x86_64", "manylinux2014_x86_64", "manylinux_2_28_x86_64"],
     "windows-x64": ["win_amd64"],
-    "macos-arm64": ["macosx_15_0_arm64"],  # pytetwild 0.4.2 has macOS 15 arm64 wheels only
+    "macos-arm64": ["macosx_15_0_arm64", "macosx_11_0_arm64"],  # pytetwild 0.4.2: macOS 15 arm64 wheels only
 }
 PURE = ["threadpoolctl==3.6.0"]
-COMPILED = ["pytetwild==0.4.2"]
+COMPILED = ["pytetwild==0.4.2", "fast-simplification==0.2.0"]
 SOURCES = ["__init__.py", "blender_manifest.toml", "core", "volfmaps_addon"]
 
 

@@ -1,0 +1,255 @@
+"""Working-resolution proxies of dense surfaces, and maps lifted from the proxies to the inputs.
+
+A correspondence does not need a production mesh's 100k-1M vertices: :func:`core.match` decimates inputs
+above ``MatchOptions.working_vertices`` to about that many vertices (quadric-error decimation from
+``fast-simplification``, a well-kept library bundled with the extension), matches the proxies, and lifts
+the point maps back in time linear in the input size (:func:`lift_vertex_map`): each input vertex is
+located on its proxy (a face and barycentric weights), carried by the proxy's map, and snapped to the
+nearest input vertex of the other shape.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+import scipy.sparse as sp
+from scipy.spatial import cKDTree
+
+from .errors import VolFMapsError
+from .mesh import TriMesh
+from .tetrahedralize import SurfaceEmbedding, locate_on_surface
+
+__all__ = ["Proxy", "compose", "decimate", "embed_on_tets", "make_proxies", "lift_vertex_map", "proxy_landmarks",
+           "relax_on"]
+
+
+@dataclass
+class Proxy:
+    """A decimated stand-in for an input surface.
+
+    Attributes
+    ----------
+    surface : TriMesh
+        The proxy (clean: welded, no degenerate or unreferenced elements, outward wound).
+    embedding : SurfaceEmbedding
+        Each INPUT vertex as a point of the proxy (``face`` into ``surface.faces``, barycentric
+        ``weights``; ``tet`` is -1).
+    """
+
+    surface: TriMesh
+    embedding: SurfaceEmbedding
+
+
+def _simplifier():
+    try:
+        import fast_simplification
+    except ImportError:  # the extension bundles it; a bare core install may not have it
+        return None
+    return fast_simplification
+
+
+def decimate(surface: TriMesh, target_vertices: int, collapses: np.ndarray | None = None
+             ) -> tuple[TriMesh, np.ndarray]:
+    """Quadric-error decimation of ``surface`` to about ``target_vertices`` vertices.
+
+    Parameters
+    ----------
+    surface : TriMesh
+    target_vertices : int
+    collapses : (c, 2) int ndarray, optional
+        Replay these edge collapses (from an earlier call on a mesh of the same connectivity) instead of
+        choosing new ones: two meshes with one vertex numbering get proxies with one numbering.
+
+    Returns
+    -------
+    proxy : TriMesh
+    collapses : (c, 2) int ndarray
+        The collapses made, for replaying on a mesh with the same connectivity.
+    """
+    fs = _simplifier()
+    if fs is None:
+        raise VolFMapsError("decimation needs the fast-simplification package (pip install fast-simplification)")
+    points = np.array(surface.vertices, dtype=np.float64, order="C")  # writable copies: the binding needs them
+    faces = np.array(surface.faces, dtype=np.int32, order="C")
+    if collapses is None:
+        # a closed triangle mesh has about twice as many faces as vertices
+        target_faces = int(min(len(faces), max(8, 2 * int(target_vertices))))
+        v, f, collapses = fs.simplify(points, faces, target_count=target_faces, return_collapses=True)
+    else:
+        v, f, _ = fs.replay_simplification(points, faces, np.asarray(collapses, dtype=np.int32))
+    v = np.asarray(v, dtype=np.float64)
+    f = np.asarray(f, dtype=np.int64).reshape(-1, 3)
+    if len(f) == 0 or not np.isfinite(v).all():
+        raise VolFMapsError("decimating the surface left no valid faces: match it at full resolution "
+                            "(options.working_vertices=None)")
+    proxy, _ = TriMesh(v, f).remove_unreferenced()
+    return proxy, np.asarray(collapses, dtype=np.int64)
+
+
+def relax_on(proxy: TriMesh, surface: TriMesh, iterations: int = 6) -> TriMesh:
+    """Tangential smoothing of ``proxy``'s vertices, each step projected back onto ``surface``.
+
+    Quadric decimation leaves slivers wherever the input is flat (on FAUST subdivided twice: 1,105 of 20k faces
+    with a shape quality below 0.1, the worst 1e-14), and slivers break the cotangent Laplacian (negative
+    eigenvalues of -5e9). Six steps of uniform-Laplacian smoothing in the tangent plane, projected back onto the
+    input, leave 46 such faces (FAUST itself has 17) without changing the connectivity.
+
+    Parameters
+    ----------
+    proxy : TriMesh
+    surface : TriMesh
+        The input ``proxy`` approximates.
+    iterations : int
+
+    Returns
+    -------
+    TriMesh
+        ``proxy``'s faces; vertices moved, on ``surface``.
+    """
+    v, f = proxy.vertices.copy(), proxy.faces
+    n = len(v)
+    edges = np.concatenate([f[:, [0, 1]], f[:, [1, 2]], f[:, [2, 0]]])
+    adjacency = sp.csr_matrix((np.ones(2 * len(edges)), (edges.ravel(), edges[:, ::-1].ravel())), shape=(n, n))
+    adjacency.data[:] = 1.0  # an edge shared by two faces counts once
+    degree = np.maximum(np.asarray(adjacency.sum(axis=1)).ravel(), 1.0)
+    for _ in range(int(iterations)):
+        face_normals = np.cross(v[f[:, 1]] - v[f[:, 0]], v[f[:, 2]] - v[f[:, 0]])
+        normals = np.column_stack([np.bincount(f.ravel(), weights=np.repeat(face_normals[:, d], 3), minlength=n)
+                                   for d in range(3)])
+        normals /= np.maximum(np.linalg.norm(normals, axis=1, keepdims=True), 1e-300)
+        step = (adjacency @ v) / degree[:, None] - v
+        step -= np.einsum("ij,ij->i", step, normals)[:, None] * normals
+        face, weights, _ = _locate(v + step, surface)
+        v = np.einsum("mk,mkd->md", weights, surface.vertices[surface.faces[face]])
+    return TriMesh(v, f)
+
+
+def _locate(points: np.ndarray, surface: TriMesh, candidates: int = 4) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """:func:`core.tetrahedralize.locate_on_surface` in chunks of 50k points (bounded memory). Points near a
+    surface need few candidate faces besides those around their nearest vertex: 4 (FAUST subdivided twice on its
+    8k proxy: 1.3 s against 5.7 s with 16)."""
+    n = len(points)
+    face = np.empty(n, dtype=np.int64)
+    weights = np.empty((n, 3))
+    distance = np.empty(n)
+    for start in range(0, n, 50_000):
+        part = slice(start, start + 50_000)
+        face[part], weights[part], distance[part] = locate_on_surface(points[part], surface, candidates)
+    return face, weights, distance
+
+
+def _embed(surface: TriMesh, proxy: TriMesh) -> SurfaceEmbedding:
+    """Each vertex of ``surface`` located on ``proxy`` (closest point)."""
+    n = surface.n_vertices
+    face, weights, distance = _locate(surface.vertices, proxy)
+    return SurfaceEmbedding(face=face, tet=np.full(n, -1, dtype=np.int64), vertex_ids=proxy.faces[face],
+                            weights=weights, distance=distance, n_tet_vertices=proxy.n_vertices)
+
+
+def embed_on_tets(surface: TriMesh, tet_mesh) -> SurfaceEmbedding:
+    """:func:`core.tetrahedralize.embed_surface` for a surface of any size (chunked)."""
+    bnd = tet_mesh.boundary
+    face, weights, distance = _locate(surface.vertices, bnd.surface)
+    return SurfaceEmbedding(face=face, tet=bnd.face_tet[face], vertex_ids=bnd.faces[face], weights=weights,
+                            distance=distance, n_tet_vertices=tet_mesh.n_vertices)
+
+
+def compose(outer: SurfaceEmbedding, inner: SurfaceEmbedding | None) -> SurfaceEmbedding:
+    """``outer`` (input -> proxy) followed by ``inner`` (proxy -> the domain :func:`core.surface_domain` made of
+    it, one domain vertex per proxy vertex)."""
+    if inner is None:
+        return outer
+    return SurfaceEmbedding(face=np.full(len(outer.face), -1, dtype=np.int64), tet=outer.tet,
+                            vertex_ids=inner.vertex_ids[outer.vertex_ids, 0], weights=outer.weights,
+                            distance=outer.distance, n_tet_vertices=inner.n_tet_vertices)
+
+
+def make_proxies(source: TriMesh, target: TriMesh, working_vertices: int, same_numbering: bool = False
+                 ) -> tuple[Proxy, Proxy]:
+    """Proxies of the two inputs; an input at or below ``working_vertices`` is its own (cleaned) proxy.
+
+    Parameters
+    ----------
+    source, target : TriMesh
+    working_vertices : int
+        About how many vertices a proxy has.
+    same_numbering : bool
+        The inputs must share one vertex numbering and connectivity (``correspondence="identity"``). Inputs
+        with the same faces (a character and its morphs) are decimated alike even without it: the target's
+        proxy replays the source's collapses, so the proxies share one connectivity too.
+
+    Returns
+    -------
+    source_proxy, target_proxy : Proxy
+    """
+    from .pipeline import surface_domain
+
+    def clean(mesh: TriMesh) -> TriMesh:
+        return surface_domain(mesh)[0]
+
+    shared = source.n_vertices == target.n_vertices and np.array_equal(source.faces, target.faces)
+    if same_numbering and not shared:
+        raise VolFMapsError("correspondence='identity' needs the same vertices and faces on both shapes")
+    if shared and max(source.n_vertices, target.n_vertices) > working_vertices:
+        p0, collapses = decimate(source, working_vertices)
+        p1, _ = decimate(target, working_vertices, collapses)
+        p0, p1 = relax_on(p0, source), relax_on(p1, target)
+        if p0.n_vertices != p1.n_vertices or not np.array_equal(p0.faces, p1.faces):
+            raise VolFMapsError("the two shapes decimate differently: match them at full resolution "
+                                "(options.working_vertices=None)")
+        surfaces = [p0, p1]  # not re-cleaned: cleaning could renumber one and not the other
+    else:
+        surfaces = [clean(relax_on(decimate(m, working_vertices)[0], m)) if m.n_vertices > working_vertices
+                    else clean(m) for m in (source, target)]
+    return tuple(Proxy(p, _embed(m, p)) for m, p in zip((source, target), surfaces))
+
+
+def proxy_landmarks(landmarks: np.ndarray, proxies: tuple[Proxy, Proxy]) -> np.ndarray:
+    """Input-vertex landmark pairs as proxy-vertex pairs (the corner with the largest weight).
+
+    Raises
+    ------
+    VolFMapsError
+        When two landmarks fall on one proxy vertex.
+    """
+    out = np.column_stack([
+        p.embedding.vertex_ids[landmarks[:, c], np.argmax(p.embedding.weights[landmarks[:, c]], axis=1)]
+        for c, p in enumerate(proxies)])
+    for c in (0, 1):
+        if len(np.unique(out[:, c])) != len(out):
+            raise VolFMapsError(
+                f"two {('source', 'target')[c]} landmarks are closer than the working resolution: move them "
+                "apart or raise options.working_vertices")
+    return out
+
+
+def lift_vertex_map(proxy_map: np.ndarray, from_proxy: Proxy, from_surface: TriMesh, to_proxy: Proxy,
+                    to_surface: TriMesh) -> np.ndarray:
+    """A proxy vertex map lifted to the inputs.
+
+    Parameters
+    ----------
+    proxy_map : (n_from_proxy,) int ndarray
+        For each vertex of ``from_proxy.surface``, a vertex of ``to_proxy.surface``.
+    from_proxy : Proxy
+    from_surface : TriMesh
+        The input ``from_proxy`` stands for.
+    to_proxy : Proxy
+    to_surface : TriMesh
+
+    Returns
+    -------
+    (from_surface.n_vertices,) int ndarray
+        For each input vertex of ``from_surface``, an input vertex of ``to_surface``: its point on
+        ``from_proxy`` carried by ``proxy_map`` (barycentric blend of the corners' images, projected onto
+        ``to_proxy``), then the nearest vertex of ``to_surface``.
+    """
+    e = from_proxy.embedding
+    if e.face.size != from_surface.n_vertices:
+        raise VolFMapsError("the proxy's embedding does not belong to this surface")
+    corners = np.asarray(proxy_map, dtype=np.int64)[e.vertex_ids]
+    images = np.einsum("mk,mkd->md", e.weights, to_proxy.surface.vertices[corners])
+    face, weights, _ = _locate(images, to_proxy.surface)
+    images = np.einsum("mk,mkd->md", weights, to_proxy.surface.vertices[to_proxy.surface.faces[face]])
+    return cKDTree(to_surface.vertices).query(images, workers=-1)[1].astype(np.int64)
