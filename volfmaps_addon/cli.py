@@ -6,6 +6,9 @@ Subcommands:
 - ``match SOURCE TARGET --output OUT.blend [--report R.json] [options]``: also writes the
   placed volume (unless ``--no-volume``) and the correspondence colours
 - ``transfer SOURCE TARGET --output OUT.blend [--attributes a,b]``: match, then transfer attributes
+- ``batch PAIRS.csv --out DIR [--blend] [--workers N | --scheduler ADDRESS]``: many pairs
+  (:mod:`core.batch`: ``result.npz`` and ``report.json`` per pair, ``summary.json``); ``--blend`` also
+  writes ``DIR/<name>/scene.blend`` with both meshes, the map as an attribute and the placed volume
 
 MESH, SOURCE and TARGET are mesh files (.obj, .ply, .stl, .off, .mesh, ...) or ``file.blend:Object``.
 The same entry point runs from a Python interpreter that imports bpy:
@@ -23,7 +26,7 @@ import bpy
 
 from ..core import VolFMapsError, read_mesh
 from ..core.mesh import TetMesh
-from .bridge import new_mesh_object
+from .bridge import new_mesh_object, set_attribute
 
 
 def _parser() -> argparse.ArgumentParser:
@@ -56,6 +59,15 @@ def _parser() -> argparse.ArgumentParser:
                         help="add to the current scene instead of starting from an empty one")
         sp.add_argument("--cache-dir", default="",
                         help="keep tet meshes and eigenbases in this folder, so reruns repeat exactly")
+
+    b = sub.add_parser("batch", help="many pairs from a CSV (name,source,target[,correspondence,landmarks])")
+    b.add_argument("pairs", help="the CSV file")
+    b.add_argument("--out", required=True, help="output folder")
+    b.add_argument("--blend", action="store_true", help="also write DIR/<name>/scene.blend per pair")
+    b.add_argument("--workers", type=int, default=2, help="Dask workers when Dask is installed (default 2)")
+    b.add_argument("--scheduler", help="address of a running Dask scheduler")
+    b.add_argument("--cache-dir", default="", help="keep tet meshes and eigenbases in this folder")
+    b.add_argument("--no-volume", action="store_true", help="do not place the source volume in the target")
 
     t = sub.add_parser("tetrahedralize", help="fill a mesh with tetrahedra")
     common(t, pair=False)
@@ -113,6 +125,49 @@ def load_object(spec: str):
     return new_mesh_object(Path(spec).stem, surface.vertices, surface.faces)
 
 
+def _batch(args) -> int:
+    """``volfmaps batch``: :func:`core.batch.run_batch` (Dask if Blender's Python has it, else one pair after
+    the other in this process), then a .blend per pair when asked."""
+    import numpy as np
+
+    from ..core.batch import read_pairs, run_batch
+
+    try:
+        pairs = read_pairs(args.pairs)
+        try:
+            import dask.distributed  # noqa: F401
+            engine = "dask"
+        except ImportError:
+            engine = "serial"
+        summary = run_batch(pairs, args.out, args.workers, args.scheduler,
+                            {"transfer_volume": False} if args.no_volume else None, args.cache_dir or None,
+                            engine=engine)
+        if args.blend:
+            for pair, entry in zip(pairs, summary["pairs"]):
+                if entry["status"] == "failed":
+                    continue
+                folder = Path(args.out) / pair.name
+                data = np.load(folder / "result.npz")
+                bpy.ops.wm.read_homefile(use_empty=True)
+                source, target = (read_mesh(p) for p in (pair.source, pair.target))
+                new_mesh_object(f"{pair.name}_source", source.vertices, source.faces)
+                tgt = new_mesh_object(f"{pair.name}_target", target.vertices, target.faces)
+                set_attribute(tgt.data, "volfmaps_source_vertex", data["surface_map"])
+                if len(data["transferred_tets"]):
+                    placed = TetMesh(data["transferred_vertices"], data["transferred_tets"]).boundary.surface
+                    new_mesh_object(f"{pair.name}_placed_volume", placed.vertices, placed.faces)
+                bpy.ops.wm.save_as_mainfile(filepath=str((folder / "scene.blend").resolve()))
+    except VolFMapsError as exc:
+        print(f"volfmaps batch: error: {exc}", file=sys.stderr)
+        return 2
+    failed = [p for p in summary["pairs"] if p["status"] == "failed"]
+    for p in failed:
+        print(f"volfmaps batch: {p['name']} failed: {p['error']}", file=sys.stderr)
+    print(f"volfmaps batch: {len(summary['pairs']) - len(failed)} of {len(summary['pairs'])} pairs ok or skipped "
+          f"({summary['engine']}); wrote {Path(args.out) / 'summary.json'}")
+    return 1 if failed else 0
+
+
 def _run(op, **kwargs) -> None:
     result = op(**kwargs)
     if "FINISHED" not in result:
@@ -122,6 +177,8 @@ def _run(op, **kwargs) -> None:
 def main(argv: list[str] | None = None) -> int:
     """Entry point of ``--command volfmaps``; returns the process exit code."""
     args = _parser().parse_args(sys.argv[1:] if argv is None else argv)
+    if args.command == "batch":
+        return _batch(args)
     if not args.keep_scene:
         bpy.ops.wm.read_homefile(use_empty=True)
     scene = bpy.context.scene
