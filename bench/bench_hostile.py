@@ -24,6 +24,10 @@ def _cases() -> list[str]:
              "landmarks wrong shape", "identity, different counts", "tet vs surface", "inverted winding",
              "needle triangles"]
     names += [f"messy {p.name}" for p in sorted(MESSY.glob("*"))] if MESSY.is_dir() else []
+    # the same through the working-resolution proxies (decimation is native code in this process)
+    names += [f"proxy {n}" for n in ("duplicate faces", "two disjoint spheres vs one", "inverted winding",
+                                     "needle triangles", "tiny 1e-12", "identity, same mesh", "landmarks close")]
+    names += [f"proxy messy {p.name}" for p in sorted(MESSY.glob("*"))] if MESSY.is_dir() else []
     return names
 
 
@@ -38,6 +42,10 @@ def case(name: str) -> dict:
     other = core.TriMesh(V * [1.2, 1.0, 0.9], F)
     options = dict(n_eigen=40, k_final=30, preset="draft")
     source = target = None
+    label = name
+    if name.startswith("proxy "):  # proxies of about 60 vertices: every input here is decimated
+        options["working_vertices"] = 100
+        name = name[len("proxy "):]
     try:
         if name.startswith("messy "):
             source = core.read_mesh(MESSY / name[len("messy "):])
@@ -77,6 +85,12 @@ def case(name: str) -> dict:
                   "landmarks duplicated": [[0, 0], [0, 1]], "landmarks wrong shape": [[0, 1, 2]]}[name]
             options.update(correspondence="landmarks", landmarks=np.array(lm))
             source, target = sphere, other
+        elif name == "identity, same mesh":
+            options["correspondence"] = "identity"
+            source, target = sphere, other
+        elif name == "landmarks close":
+            options.update(correspondence="landmarks", landmarks=np.array([[0, 0], [12, 12], [13, 13]]))
+            source, target = sphere, other
         elif name == "identity, different counts":
             options["correspondence"] = "identity"
             source, target = sphere, icosphere(3)
@@ -90,13 +104,14 @@ def case(name: str) -> dict:
             source, target = core.TriMesh(W, F), other
         r = core.match(source, target, core.MatchOptions(**options))
     except core.VolFMapsError as exc:
-        return {"case": name, "outcome": "clear error" if len(str(exc)) >= 20 else "short error",
+        return {"case": label, "outcome": "clear error" if len(str(exc)) >= 20 else "short error",
                 "message": str(exc)[:90]}
     except Exception as exc:  # noqa: BLE001 - the point is to count these
-        return {"case": name, "outcome": "OTHER EXCEPTION", "message": f"{type(exc).__name__}: {exc}"[:90]}
+        return {"case": label, "outcome": "OTHER EXCEPTION", "message": f"{type(exc).__name__}: {exc}"[:90]}
     valid = (r.surface_map.min() >= 0 and r.surface_map.max() < r.source_surface.n_vertices
+             and len(r.surface_map) == r.target_surface.n_vertices
              and (r.transferred_volume is None or np.isfinite(r.transferred_volume.vertices).all()))
-    return {"case": name, "outcome": "result" if valid else "INVALID RESULT",
+    return {"case": label, "outcome": "result" if valid else "INVALID RESULT",
             "message": f"inverted tets {r.diagnostics.get('flipped_tets')}"}
 
 

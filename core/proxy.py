@@ -18,7 +18,7 @@ from scipy.spatial import cKDTree
 
 from .errors import VolFMapsError
 from .mesh import TriMesh
-from .tetrahedralize import SurfaceEmbedding, locate_on_surface
+from .tetrahedralize import SurfaceEmbedding, SurfaceLocator
 
 __all__ = ["Proxy", "compose", "decimate", "embed_on_tets", "make_proxies", "lift_vertex_map", "proxy_landmarks",
            "relax_on"]
@@ -113,6 +113,7 @@ def relax_on(proxy: TriMesh, surface: TriMesh, iterations: int = 6) -> TriMesh:
     adjacency = sp.csr_matrix((np.ones(2 * len(edges)), (edges.ravel(), edges[:, ::-1].ravel())), shape=(n, n))
     adjacency.data[:] = 1.0  # an edge shared by two faces counts once
     degree = np.maximum(np.asarray(adjacency.sum(axis=1)).ravel(), 1.0)
+    on_input = SurfaceLocator(surface, 4)
     for _ in range(int(iterations)):
         face_normals = np.cross(v[f[:, 1]] - v[f[:, 0]], v[f[:, 2]] - v[f[:, 0]])
         normals = np.column_stack([np.bincount(f.ravel(), weights=np.repeat(face_normals[:, d], 3), minlength=n)
@@ -120,22 +121,24 @@ def relax_on(proxy: TriMesh, surface: TriMesh, iterations: int = 6) -> TriMesh:
         normals /= np.maximum(np.linalg.norm(normals, axis=1, keepdims=True), 1e-300)
         step = (adjacency @ v) / degree[:, None] - v
         step -= np.einsum("ij,ij->i", step, normals)[:, None] * normals
-        face, weights, _ = _locate(v + step, surface)
+        face, weights, _ = _locate(v + step, on_input)
         v = np.einsum("mk,mkd->md", weights, surface.vertices[surface.faces[face]])
     return TriMesh(v, f)
 
 
-def _locate(points: np.ndarray, surface: TriMesh, candidates: int = 4) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-    """:func:`core.tetrahedralize.locate_on_surface` in chunks of 50k points (bounded memory). Points near a
-    surface need few candidate faces besides those around their nearest vertex: 4 (FAUST subdivided twice on its
-    8k proxy: 1.3 s against 5.7 s with 16)."""
+def _locate(points: np.ndarray, surface: TriMesh | SurfaceLocator, candidates: int = 4
+            ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """Closest points on ``surface`` in chunks of 50k points (bounded memory). Points near a surface need few
+    candidate faces besides those around their nearest vertex: 4 (FAUST subdivided twice on its 8k proxy:
+    1.3 s against 5.7 s with 16). A :class:`SurfaceLocator` given instead of a surface is reused."""
+    locate = surface if isinstance(surface, SurfaceLocator) else SurfaceLocator(surface, candidates)
     n = len(points)
     face = np.empty(n, dtype=np.int64)
     weights = np.empty((n, 3))
     distance = np.empty(n)
     for start in range(0, n, 50_000):
         part = slice(start, start + 50_000)
-        face[part], weights[part], distance[part] = locate_on_surface(points[part], surface, candidates)
+        face[part], weights[part], distance[part] = locate(points[part])
     return face, weights, distance
 
 

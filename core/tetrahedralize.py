@@ -30,6 +30,7 @@ __all__ = [
     "tetrahedralize",
     "embed_surface",
     "closest_points_on_triangles",
+    "SurfaceLocator",
     "locate_on_surface",
     "tet_quality",
     "check_edge_length_fac",
@@ -262,6 +263,53 @@ def closest_points_on_triangles(
     return w, np.einsum("ij,ij->i", closest - points, closest - points)
 
 
+class SurfaceLocator:
+    """Closest points on one surface, for many queries: the search structures are built once.
+
+    Parameters
+    ----------
+    surface : TriMesh
+    candidates : int
+        Faces tested per point: the ones whose centroids are nearest, plus all faces around the
+        nearest surface vertex (which catches long thin faces whose centroids are far).
+    """
+
+    def __init__(self, surface: TriMesh, candidates: int = 16) -> None:
+        V, faces = surface.vertices, surface.faces
+        nf = len(faces)
+        self.surface = surface
+        self.k = int(min(candidates, nf))
+        self._centroids = cKDTree(V[faces].mean(axis=1))
+        self._vertices = cKDTree(V)
+        self._vf = sp.csr_matrix((np.ones(3 * nf), (faces.ravel(), np.repeat(np.arange(nf), 3))),
+                                 shape=(len(V), nf))
+        self._ring_width = max(int(np.diff(self._vf.indptr).max()), 1) if nf else 1
+
+    def __call__(self, points: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """``face`` (m,), barycentric ``weights`` (m, 3) and ``distance`` (m,) of each point's closest point."""
+        points = np.asarray(points, dtype=np.float64)
+        V, faces = self.surface.vertices, self.surface.faces
+        k, vf, ring_width = self.k, self._vf, self._ring_width
+        _, cand = self._centroids.query(points, k=k)
+        cand = np.asarray(cand).reshape(len(points), k)
+        _, nearest = self._vertices.query(points)
+        ring = np.full((len(points), ring_width), -1, dtype=np.int64)
+        starts = vf.indptr[nearest]
+        counts = np.diff(vf.indptr)[nearest]
+        col = np.arange(ring_width)
+        valid = col[None, :] < counts[:, None]
+        ring[valid] = vf.indices[(starts[:, None] + col[None, :])[valid]]
+        ring = np.where(ring < 0, cand[:, :1], ring)
+        cand = np.concatenate([cand, ring], axis=1)
+        m, kk = cand.shape
+        pts = np.repeat(points, kk, axis=0)
+        f = faces[cand.ravel()]
+        w, d2 = closest_points_on_triangles(pts, V[f[:, 0]], V[f[:, 1]], V[f[:, 2]])
+        best = np.argmin(d2.reshape(m, kk), axis=1)
+        flat = np.arange(m) * kk + best
+        return cand.ravel()[flat], w[flat], np.sqrt(d2[flat])
+
+
 def locate_on_surface(
     points: np.ndarray, surface: TriMesh, candidates: int = 16
 ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
@@ -272,8 +320,7 @@ def locate_on_surface(
     points : (m, 3) float ndarray
     surface : TriMesh
     candidates : int
-        Faces tested per point: the ones whose centroids are nearest, plus all faces around the
-        nearest surface vertex (which catches long thin faces whose centroids are far).
+        See :class:`SurfaceLocator`.
 
     Returns
     -------
@@ -282,31 +329,7 @@ def locate_on_surface(
         Barycentric weights in that face (non-negative, sum to 1).
     distance : (m,) float ndarray
     """
-    points = np.asarray(points, dtype=np.float64)
-    V, faces = surface.vertices, surface.faces
-    nf = len(faces)
-    k = int(min(candidates, nf))
-    centroids = V[faces].mean(axis=1)
-    _, cand = cKDTree(centroids).query(points, k=k)
-    cand = np.asarray(cand).reshape(len(points), k)
-    _, nearest = cKDTree(V).query(points)
-    vf = sp.csr_matrix((np.ones(3 * nf), (faces.ravel(), np.repeat(np.arange(nf), 3))), shape=(len(V), nf))
-    ring_width = max(int(np.diff(vf.indptr).max()), 1)
-    ring = np.full((len(points), ring_width), -1, dtype=np.int64)
-    starts = vf.indptr[nearest]
-    counts = np.diff(vf.indptr)[nearest]
-    col = np.arange(ring_width)
-    valid = col[None, :] < counts[:, None]
-    ring[valid] = vf.indices[(starts[:, None] + col[None, :])[valid]]
-    ring = np.where(ring < 0, cand[:, :1], ring)
-    cand = np.concatenate([cand, ring], axis=1)
-    m, kk = cand.shape
-    pts = np.repeat(points, kk, axis=0)
-    f = faces[cand.ravel()]
-    w, d2 = closest_points_on_triangles(pts, V[f[:, 0]], V[f[:, 1]], V[f[:, 2]])
-    best = np.argmin(d2.reshape(m, kk), axis=1)
-    flat = np.arange(m) * kk + best
-    return cand.ravel()[flat], w[flat], np.sqrt(d2[flat])
+    return SurfaceLocator(surface, candidates)(points)
 
 
 def embed_surface(surface: TriMesh, tet_mesh: TetMesh, candidates: int = 16) -> SurfaceEmbedding:

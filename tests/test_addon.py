@@ -383,6 +383,32 @@ def test_headless_command_on_generated_files(scene, ext, tmp_path):
         cli.main(["--help"])
 
 
+def test_headless_batch_writes_results_and_blends(scene, ext, tmp_path):
+    """``volfmaps batch`` inside Blender: the pairs one after the other, a .blend per pair, the bad pair
+    reported with the file it could not read."""
+    from core import write_mesh
+    from core.shapes import icosphere
+
+    sphere = icosphere(3)
+    write_mesh(tmp_path / "a.obj", sphere)
+    write_mesh(tmp_path / "b.ply", type(sphere)(sphere.vertices * [1.2, 1, 0.9], sphere.faces))
+    (tmp_path / "pairs.csv").write_text("name,source,target,correspondence\nab,a.obj,b.ply,identity\n"
+                                        "gone,missing.obj,b.ply,identity\n")
+    cli = __import__(f"{ext.__name__}.volfmaps_addon.cli", fromlist=["main"])
+    out = tmp_path / "out"
+    assert cli.main(["batch", str(tmp_path / "pairs.csv"), "--out", str(out), "--blend"]) == 1
+    summary = json.loads((out / "summary.json").read_text())
+    assert summary["engine"] == "serial"
+    assert [p["status"] for p in summary["pairs"]] == ["ok", "failed"]
+    assert "missing.obj" in summary["pairs"][1]["error"]
+    bpy.ops.wm.open_mainfile(filepath=str(out / "ab" / "scene.blend"))
+    target = bpy.data.objects["ab_target"]
+    assert "volfmaps_source_vertex" in target.data.attributes and "ab_placed_volume" in bpy.data.objects
+    values = np.zeros(len(target.data.vertices), dtype=np.int32)
+    target.data.attributes["volfmaps_source_vertex"].data.foreach_get("value", values)
+    assert np.array_equal(values, np.arange(len(values)))  # identity on the same numbering
+
+
 def test_headless_command_on_faust(scene, ext, tmp_path):
     a = data_file("surface/faust/tr_reg_090.off")
     b = data_file("surface/faust/tr_reg_089.off")

@@ -64,8 +64,9 @@ def _parser() -> argparse.ArgumentParser:
     b.add_argument("pairs", help="the CSV file")
     b.add_argument("--out", required=True, help="output folder")
     b.add_argument("--blend", action="store_true", help="also write DIR/<name>/scene.blend per pair")
-    b.add_argument("--workers", type=int, default=2, help="Dask workers when Dask is installed (default 2)")
-    b.add_argument("--scheduler", help="address of a running Dask scheduler")
+    b.add_argument("--workers", type=int, default=1, help=argparse.SUPPRESS)
+    b.add_argument("--scheduler", help="address of a running Dask scheduler (default: the pairs one after the "
+                                       "other in this Blender)")
     b.add_argument("--cache-dir", default="", help="keep tet meshes and eigenbases in this folder")
     b.add_argument("--no-volume", action="store_true", help="do not place the source volume in the target")
 
@@ -97,6 +98,9 @@ def _parser() -> argparse.ArgumentParser:
                        help="keep an automatic map even when it looks mirrored (default: retry it with a 40 "
                             "initial map and the orientation term)")
         m.add_argument("--k-final", type=int, default=120, help="functional-map size after ZoomOut (default: 120)")
+        m.add_argument("--working-vertices", type=int, default=8000,
+                       help="match meshes with more vertices on decimated copies of about this many, lifting the "
+                            "map back to every vertex (default 8000; 0: full resolution)")
         m.add_argument("--zoomout", choices=["full", "fast"], default="full",
                        help="full-resolution ZoomOut or fast ZoomOut on samples (default: full)")
         if name == "transfer":
@@ -126,19 +130,17 @@ def load_object(spec: str):
 
 
 def _batch(args) -> int:
-    """``volfmaps batch``: :func:`core.batch.run_batch` (Dask if Blender's Python has it, else one pair after
-    the other in this process), then a .blend per pair when asked."""
+    """``volfmaps batch``: :func:`core.batch.run_batch` (on a Dask cluster given by ``--scheduler``, else one
+    pair after the other in this process), then a .blend per pair when asked."""
     import numpy as np
 
     from ..core.batch import read_pairs, run_batch
 
     try:
         pairs = read_pairs(args.pairs)
-        try:
-            import dask.distributed  # noqa: F401
-            engine = "dask"
-        except ImportError:
-            engine = "serial"
+        # local workers would have to import this extension's modules, which only Blender can: one pair after
+        # the other here, unless a running Dask cluster (whose workers have core installed) is given
+        engine = "dask" if args.scheduler else "serial"
         summary = run_batch(pairs, args.out, args.workers, args.scheduler,
                             {"transfer_volume": False} if args.no_volume else None, args.cache_dir or None,
                             engine=engine)
@@ -206,6 +208,7 @@ def main(argv: list[str] | None = None) -> int:
             settings.orientation_weight = args.orientation_weight
             settings.k_final = args.k_final
             settings.zoomout = args.zoomout
+            settings.working_vertices = args.working_vertices
             settings.space = args.space
             settings.retry_mirrored = not args.no_retry_mirrored
             settings.untangle = not args.no_untangle

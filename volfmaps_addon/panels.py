@@ -97,6 +97,7 @@ class VIEW3D_PT_volfmaps_advanced(bpy.types.Panel):
             layout.prop(settings, "orientation_weight")
             layout.prop(settings, "retry_mirrored")
         layout.prop(settings, "zoomout")
+        layout.prop(settings, "working_vertices")
         layout.prop(settings, "cache_directory")
 
 

@@ -106,6 +106,12 @@ class VolFMapsSettings(bpy.types.PropertyGroup):
                     "match again with a 40 initial map and the orientation term, and keep the less mirrored "
                     "map (not in the paper)",
     )
+    working_vertices: IntProperty(
+        name="Working resolution", default=8000, min=0, max=200000,
+        description="Meshes with more vertices are matched on decimated copies of about this many vertices and "
+                    "the map is lifted back to every vertex: FAUST subdivided to 110k vertices matches in about "
+                    "2x the time of 6.9k with a similar error (bench/bench_scale.py). 0: full resolution",
+    )
     cache_directory: StringProperty(
         name="Keep tet meshes in", default="", subtype="DIR_PATH",
         description="Folder where tetrahedralisations and eigenbases are kept between sessions, so a match "
@@ -134,6 +140,7 @@ class VolFMapsSettings(bpy.types.PropertyGroup):
             retry_mirrored=self.retry_mirrored,
             preset=self.preset,
             edge_length_fac=self.edge_length_fac(),
+            working_vertices=None if self.working_vertices == 0 else max(self.working_vertices, 100),
         )
 
     def edge_length_fac(self) -> float | None:
