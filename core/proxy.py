@@ -178,9 +178,8 @@ def make_proxies(source: TriMesh, target: TriMesh, working_vertices: int, same_n
     working_vertices : int
         About how many vertices a proxy has.
     same_numbering : bool
-        The inputs must share one vertex numbering and connectivity (``correspondence="identity"``). Inputs
-        with the same faces (a character and its morphs) are decimated alike even without it: the target's
-        proxy replays the source's collapses, so the proxies share one connectivity too.
+        The inputs share one vertex numbering and connectivity (``correspondence="identity"``): the
+        target's proxy replays the source's collapses, so the proxies share one numbering too.
 
     Returns
     -------
@@ -194,7 +193,9 @@ def make_proxies(source: TriMesh, target: TriMesh, working_vertices: int, same_n
     shared = source.n_vertices == target.n_vertices and np.array_equal(source.faces, target.faces)
     if same_numbering and not shared:
         raise VolFMapsError("correspondence='identity' needs the same vertices and faces on both shapes")
-    if shared and max(source.n_vertices, target.n_vertices) > working_vertices:
+    # only for identity: collapses chosen on the source and replayed on another pose can fold the target's proxy
+    # (FAUST 090 subdivided twice: fTetWild then ran past its time limit on it)
+    if same_numbering and max(source.n_vertices, target.n_vertices) > working_vertices:
         p0, collapses = decimate(source, working_vertices)
         p1, _ = decimate(target, working_vertices, collapses)
         p0, p1 = relax_on(p0, source), relax_on(p1, target)
