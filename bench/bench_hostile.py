@@ -80,6 +80,9 @@ def case(name: str) -> dict:
             field, value = name[len("options "):].split("=")
             options[field] = eval(value)  # noqa: S307 - fixed strings of this file
             source, target = sphere, other
+        elif name == "landmarks close":
+            options.update(correspondence="landmarks", landmarks=np.array([[0, 0], [12, 12], [13, 13]]))
+            source, target = sphere, other
         elif name.startswith("landmarks"):
             lm = {"landmarks out of range": [[0, 0], [1, 10_000]], "landmarks NaN": [[0.0, 0.0], [np.nan, 1.0]],
                   "landmarks duplicated": [[0, 0], [0, 1]], "landmarks wrong shape": [[0, 1, 2]]}[name]
@@ -87,9 +90,6 @@ def case(name: str) -> dict:
             source, target = sphere, other
         elif name == "identity, same mesh":
             options["correspondence"] = "identity"
-            source, target = sphere, other
-        elif name == "landmarks close":
-            options.update(correspondence="landmarks", landmarks=np.array([[0, 0], [12, 12], [13, 13]]))
             source, target = sphere, other
         elif name == "identity, different counts":
             options["correspondence"] = "identity"

@@ -55,6 +55,10 @@ def hks(basis: Basis, n_times: int = 100, k: int | None = None) -> np.ndarray:
 
 def _wks_coefficients(evals: np.ndarray, n_energies: int, sigma_factor: float) -> np.ndarray:
     positive = evals > 1e-12 * evals.max()
+    if not positive.any():
+        raise VolFMapsError(
+            f"all {len(evals)} eigenvalues are zero: the shape falls apart into at least as many separate pieces "
+            "(a triangle soup?); merge or remove the loose pieces, or close the surface")
     log_ev = np.log(np.where(positive, evals, 1.0))
     e_min, e_max = log_ev[positive].min(), log_ev[positive].max()
     energies = np.linspace(e_min, e_max / 1.02, n_energies)

@@ -50,7 +50,8 @@ class Reporter:
         stop: float = 1.0,
     ) -> None:
         self.progress = progress
-        self.cancel = cancel
+        # a Reporter handed down as ``progress`` brings its cancel flag along, so checks deep inside honour it
+        self.cancel = progress.cancel if cancel is None and isinstance(progress, Reporter) else cancel
         self.start = float(start)
         self.stop = float(stop)
 

@@ -204,7 +204,8 @@ def make_proxies(source: TriMesh, target: TriMesh, working_vertices: int, same_n
                                 "(options.working_vertices=None)")
         surfaces = [p0, p1]  # not re-cleaned: cleaning could renumber one and not the other
     else:
-        surfaces = [clean(relax_on(decimate(m, working_vertices)[0], m)) if m.n_vertices > working_vertices
+        # welded and free of junk first: the decimation cannot join the pieces of a mesh split at its seams
+        surfaces = [clean(relax_on(decimate(clean(m), working_vertices)[0], m)) if m.n_vertices > working_vertices
                     else clean(m) for m in (source, target)]
     return tuple(Proxy(p, _embed(m, p)) for m, p in zip((source, target), surfaces))
 

@@ -123,6 +123,17 @@ def _run_ftetwild(vertices: np.ndarray, faces: np.ndarray, options: dict, report
             return out["vertices"], out["tets"]
 
 
+def _check_pytetwild() -> None:
+    """A clear error when pytetwild is missing, without loading it: fTetWild runs in the child process, and
+    loading its native library here from a worker thread while the main thread loads another one deadlocked
+    (two dynamic loaders waiting for each other)."""
+    import importlib.util
+
+    if importlib.util.find_spec("pytetwild") is None:
+        raise TetrahedralizationError(
+            "pytetwild is not installed; install it with 'pip install pytetwild' (the Blender extension bundles it)")
+
+
 def _import_pytetwild():
     """Import pytetwild without pyvista (pytetwild >= 0.3 imports it only to register an accessor)."""
     if "pytetwild" in sys.modules:
@@ -440,7 +451,7 @@ def tetrahedralize(
         raise TetrahedralizationError(
             "the surface is flat (zero extent along an axis): it encloses no volume to tetrahedralise"
         )
-    _import_pytetwild()  # a clear error now if it is missing
+    _check_pytetwild()  # a clear error now if it is missing
     # fTetWild sees the surface centred and scaled to a unit diagonal (a 1e-12-sized input crashed it)
     lo, hi = clean.vertices.min(axis=0), clean.vertices.max(axis=0)
     centre, size = 0.5 * (lo + hi), float(np.linalg.norm(hi - lo))

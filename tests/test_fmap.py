@@ -407,3 +407,15 @@ def test_disk_cache_survives_truncated_corrupted_and_foreign_entries(tmp_path):
     assert sorted(third.diagnostics["cache_hits"]) == ["eigenbasis", "eigenbasis", "tetrahedralize", "tetrahedralize"]
     assert np.array_equal(third.surface_map, again.surface_map)
     assert DiskCache._decode(b"not a cache entry", None) is _BAD
+
+
+def test_a_triangle_soup_is_refused_clearly():
+    """100 separate triangles: every eigenvalue is zero, so there is no spectrum to describe (this escaped as a
+    NumPy ValueError from the WKS)."""
+    import core
+
+    rng = np.random.default_rng(3)
+    corners = rng.normal(size=(100, 3))[:, None, :] + 0.1 * rng.normal(size=(100, 3, 3))
+    soup = core.TriMesh(corners.reshape(-1, 3), np.arange(300).reshape(100, 3))
+    with pytest.raises(core.VolFMapsError, match="eigenvalues are zero"):
+        core.match(soup, soup, core.MatchOptions(n_eigen=40, k_final=30, transfer_volume=False))

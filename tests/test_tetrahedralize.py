@@ -100,6 +100,21 @@ def test_imports_without_pyvista():
     assert "pytetwild" in out.stdout
 
 
+def test_the_parent_process_never_loads_fTetWild():
+    """fTetWild's native library is loaded only in the child process. Loading it in the parent from the
+    background thread while the main thread loaded another library deadlocked a match (hostile-input bench)."""
+    code = (
+        "import sys, core\n"
+        "from core.shapes import icosphere\n"
+        "core.tetrahedralize(icosphere(2), 'draft')\n"
+        "r = core.match(icosphere(2), icosphere(2), core.MatchOptions(n_eigen=40, k_final=30, preset='draft'))\n"
+        "print('pytetwild' in sys.modules, r.transferred_volume.n_tets > 0)\n"
+    )
+    out = subprocess.run([sys.executable, "-c", code], cwd=ROOT, capture_output=True, text=True, timeout=300)
+    assert out.returncode == 0, out.stderr
+    assert out.stdout.split() == ["False", "True"]
+
+
 MESSY = sorted(p.name for p in (DATA / "messy").glob("*")) if (DATA / "messy").is_dir() else []
 
 
