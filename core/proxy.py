@@ -20,8 +20,8 @@ from .errors import VolFMapsError
 from .mesh import TriMesh
 from .tetrahedralize import SurfaceEmbedding, SurfaceLocator
 
-__all__ = ["Proxy", "cluster_vertices", "compose", "decimate", "embed_on_tets", "make_proxies", "lift_vertex_map",
-           "proxy_landmarks", "relax_on"]
+__all__ = ["Proxy", "compose", "decimate", "embed_on_tets", "make_proxies", "lift_vertex_map", "proxy_landmarks",
+           "relax_on"]
 
 
 @dataclass
@@ -70,8 +70,6 @@ def decimate(surface: TriMesh, target_vertices: int, collapses: np.ndarray | Non
     fs = _simplifier()
     if fs is None:
         raise VolFMapsError("decimation needs the fast-simplification package (pip install fast-simplification)")
-    if collapses is None and len(surface.faces) > CLUSTER_ABOVE_FACES:
-        surface = cluster_vertices(surface, 10 * int(target_vertices))
     points = np.array(surface.vertices, dtype=np.float64, order="C")  # writable copies: the binding needs them
     faces = np.array(surface.faces, dtype=np.int32, order="C")
     if collapses is None:
@@ -87,47 +85,6 @@ def decimate(surface: TriMesh, target_vertices: int, collapses: np.ndarray | Non
                             "(options.working_vertices=None)")
     proxy, _ = TriMesh(v, f).remove_unreferenced()
     return proxy, np.asarray(collapses, dtype=np.int64)
-
-
-#: Above this many faces, :func:`decimate` first clusters vertices on a grid: quadric decimation alone took 82 s
-#: to remove 90% of FAUST subdivided four times (3.5M faces).
-CLUSTER_ABOVE_FACES = 400_000
-
-
-def cluster_vertices(surface: TriMesh, target_vertices: int) -> TriMesh:
-    """A fast first reduction: vertices merged per cell of a uniform grid (their mean), faces that collapse
-    dropped. Linear time; the grid is sized so about ``target_vertices`` cells are occupied on a surface.
-
-    Parameters
-    ----------
-    surface : TriMesh
-    target_vertices : int
-
-    Returns
-    -------
-    TriMesh
-    """
-    v = surface.vertices
-    lo = v.min(axis=0)
-    extent = np.ptp(v, axis=0)
-    # a surface crosses about area / h^2 cells: h from the total area
-    f = surface.faces
-    area = 0.5 * np.linalg.norm(np.cross(v[f[:, 1]] - v[f[:, 0]], v[f[:, 2]] - v[f[:, 0]]), axis=1).sum()
-    h = max(np.sqrt(area / max(int(target_vertices), 1)), 1e-12 * max(float(extent.max()), 1e-300))
-    cells = np.floor((v - lo) / h).astype(np.int64)
-    dims = cells.max(axis=0) + 1
-    keys = (cells[:, 0] * dims[1] + cells[:, 1]) * dims[2] + cells[:, 2]
-    unique, cell_of = np.unique(keys, return_inverse=True)
-    cell_of = cell_of.ravel()
-    counts = np.bincount(cell_of, minlength=len(unique)).astype(np.float64)
-    centres = np.column_stack([np.bincount(cell_of, weights=v[:, d], minlength=len(unique)) for d in range(3)])
-    centres /= counts[:, None]
-    g = cell_of[f]
-    keep = (g[:, 0] != g[:, 1]) & (g[:, 1] != g[:, 2]) & (g[:, 2] != g[:, 0])
-    g = g[keep]
-    _, first = np.unique(np.sort(g, axis=1), axis=0, return_index=True)
-    reduced, _ = TriMesh(centres, g[np.sort(first)]).remove_unreferenced()
-    return reduced
 
 
 def relax_on(proxy: TriMesh, surface: TriMesh, iterations: int = 6) -> TriMesh:

@@ -88,21 +88,3 @@ def test_working_vertices_is_validated():
     for bad in (50, "8000", 1.5, True):
         with pytest.raises(VolFMapsError, match="working_vertices"):
             MatchOptions(working_vertices=bad).validated()
-
-
-def test_grid_clustering_before_decimation_keeps_the_shape(monkeypatch):
-    """Very dense inputs are first clustered on a grid (linear time), then decimated: the proxy still lies
-    within a small fraction of the size from the input, and the relaxed proxy on it."""
-    import core.proxy as proxy
-    from core.tetrahedralize import locate_on_surface
-
-    dense = subdivide(icosphere(3), 2)
-    monkeypatch.setattr(proxy, "CLUSTER_ABOVE_FACES", 1000)
-    clustered = proxy.cluster_vertices(dense, 4000)
-    assert 2000 < clustered.n_vertices < 8000
-    assert locate_on_surface(clustered.vertices, dense)[2].max() < 0.02
-    coarse, _ = proxy.decimate(dense, 800)
-    assert 600 < coarse.n_vertices < 1000
-    relaxed = relax_on(coarse, dense)
-    assert locate_on_surface(relaxed.vertices, dense)[2].max() < 1e-9
-    assert np.isclose(core.metrics._enclosed_volume(relaxed), core.metrics._enclosed_volume(dense), rtol=0.05)
