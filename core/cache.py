@@ -9,17 +9,21 @@ yourself: unpickling runs code.
 Faults are survived: an entry is written to a temporary file and renamed into place (a process killed
 mid-write leaves no half entry), each file carries a SHA-256 checksum of its contents and its own key,
 and an entry that is truncated, corrupted or not the one asked for is deleted and reported missing, so
-the caller recomputes it. Two processes sharing a folder at worst both compute an entry; each rename is
-atomic, so a reader never sees a mixture.
+the caller recomputes it. Two processes sharing a folder (two Blender instances) take a lock per entry
+while they compute it (:meth:`DiskCache.computing`): the second waits, then reads what the first wrote.
+The lock is an advisory file lock that the operating system releases when its process dies, so a killed
+Blender leaves no stale lock; after ``timeout`` seconds of waiting a process computes on its own.
 """
 
 from __future__ import annotations
 
+import contextlib
 import hashlib
 import os
 import pickle
 import tempfile
-from collections.abc import Hashable
+import time
+from collections.abc import Hashable, Iterator
 from pathlib import Path
 
 from .errors import VolFMapsError
@@ -27,6 +31,39 @@ from .errors import VolFMapsError
 __all__ = ["DiskCache"]
 
 _MAGIC = b"VOLFMAPS-CACHE-1\n"
+
+
+def _try_lock(handle) -> bool | None:
+    """Take an exclusive lock on an open file without blocking: True, False (held elsewhere), or None (this
+    platform cannot lock files)."""
+    try:
+        if os.name == "nt":
+            import msvcrt
+
+            handle.seek(0)
+            msvcrt.locking(handle.fileno(), msvcrt.LK_NBLCK, 1)
+        else:
+            import fcntl
+
+            fcntl.flock(handle.fileno(), fcntl.LOCK_EX | fcntl.LOCK_NB)
+        return True
+    except (BlockingIOError, PermissionError):
+        return False
+    except (ImportError, OSError):
+        return None
+
+
+def _unlock(handle) -> None:
+    with contextlib.suppress(ImportError, OSError):
+        if os.name == "nt":
+            import msvcrt
+
+            handle.seek(0)
+            msvcrt.locking(handle.fileno(), msvcrt.LK_UNLCK, 1)
+        else:
+            import fcntl
+
+            fcntl.flock(handle.fileno(), fcntl.LOCK_UN)
 _BAD = object()
 
 
@@ -95,6 +132,41 @@ class DiskCache:
             Path(tmp).unlink(missing_ok=True)
             raise
 
+    @contextlib.contextmanager
+    def computing(self, key: Hashable, timeout: float = 900.0, poll: float = 0.1, check=None) -> Iterator[bool]:
+        """Hold the lock of ``key`` while computing its value, so that another process sharing this folder
+        waits and reuses it instead of computing it again.
+
+        ``check()``, when given, runs at every poll while waiting (a cancel check that raises).
+
+        Yields
+        ------
+        bool
+            True when the lock is held; False when it could not be taken within ``timeout`` seconds or the
+            platform has no file locks (the caller then computes without it, as before).
+        """
+        path = self._path(key).with_suffix(".lock")
+        try:
+            handle = open(path, "a+b")
+        except OSError:
+            yield False
+            return
+        locked = False
+        try:
+            deadline = time.monotonic() + timeout
+            while True:
+                locked = _try_lock(handle)
+                if locked or locked is None or time.monotonic() > deadline:
+                    break
+                if check is not None:
+                    check()
+                time.sleep(poll)
+            yield bool(locked)
+        finally:
+            if locked:
+                _unlock(handle)
+            handle.close()
+
     def __len__(self) -> int:
         return sum(1 for _ in self.directory.glob("*.pkl"))
 
@@ -102,3 +174,6 @@ class DiskCache:
         """Delete every entry."""
         for path in self.directory.glob("*.pkl"):
             path.unlink(missing_ok=True)
+        for path in self.directory.glob("*.lock"):
+            with contextlib.suppress(OSError):
+                path.unlink()

@@ -68,13 +68,15 @@ def read_mesh(path: str | Path) -> TriMesh | TetMesh:
             vertices, triangles, tets = _read_meshio(path)
     except MeshFormatError:
         raise
-    except (ValueError, IndexError, struct.error, UnicodeDecodeError) as exc:
-        raise MeshFormatError(f"{path.name} is not a valid {ext} file: {exc}") from None
+    except (ValueError, IndexError, KeyError, TypeError, OverflowError, MemoryError, struct.error,
+            UnicodeDecodeError) as exc:  # a damaged file, whatever the reader tripped over
+        raise MeshFormatError(f"{path.name} is not a valid {ext} file ({type(exc).__name__}: {exc}); "
+                              "export the mesh again") from None
     try:
         if tets is not None and len(tets):
             return TetMesh(vertices, tets).oriented()
         if triangles is None or len(triangles) == 0:
-            raise MeshFormatError(f"{path.name} holds no triangles or tetrahedra")
+            raise MeshFormatError(f"{path.name} holds no triangles or tetrahedra: export the mesh with its faces")
         mesh = TriMesh(vertices, triangles)
     except MeshError as exc:
         raise MeshFormatError(f"{path.name}: {exc}") from None
@@ -245,7 +247,7 @@ def _data_lines(text: str) -> list[str]:
 def _read_off(path: Path) -> tuple[np.ndarray, np.ndarray]:
     lines = _data_lines(path.read_text(errors="replace"))
     if not lines:
-        raise MeshFormatError(f"{path.name} is empty")
+        raise MeshFormatError(f"{path.name} is empty: it holds no vertices or faces; export the mesh again")
     head = lines[0].split()
     if head[0].upper().endswith("OFF"):
         if head[0].upper() != "OFF":

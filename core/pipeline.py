@@ -9,6 +9,7 @@ the surface LBO instead, for comparison.
 
 from __future__ import annotations
 
+import contextlib
 import hashlib
 import time
 from dataclasses import dataclass, field, fields, replace
@@ -408,18 +409,32 @@ def tetrahedralize_key(mesh: TriMesh, preset: str, edge_length_fac: float | None
     return key if edge_length_fac is None else (*key, float(edge_length_fac))
 
 
-def _cached(cache: dict | None, key: tuple, hits: list, compute):
+_MISSING = object()
+
+
+def _cached(cache: dict | None, key: tuple, hits: list, compute, check=None):
+    """``cache[key]``, or ``compute()`` stored there; ``check()`` (a cancel check) runs while waiting for
+    another process computing the same entry."""
     if cache is None:
         return compute()
-    try:  # a DiskCache entry that is missing or damaged raises KeyError: recompute it
-        value = cache[key]
-    except KeyError:
-        pass
-    else:
+
+    def stored():
+        try:  # a DiskCache entry that is missing or damaged raises KeyError: recompute it
+            value = cache[key]
+        except KeyError:
+            return _MISSING
         hits.append(key[0])
         return value
-    value = compute()
-    cache[key] = value
+
+    value = stored()
+    if value is not _MISSING:
+        return value
+    # a DiskCache shared with another process: whoever takes the lock computes, the other reads it after
+    with (cache.computing(key, check=check) if hasattr(cache, "computing") else contextlib.nullcontext()):
+        value = stored()
+        if value is _MISSING:
+            value = compute()
+            cache[key] = value
     return value
 
 
@@ -677,7 +692,8 @@ def _match_once(
     for i, d in enumerate(domains):
         sub = report.sub(0.3 + 0.2 * i, 0.5 + 0.2 * i)
         lbos.append(_cached(cache, ("eigenbasis", mesh_digest(d), n_eigen, options.mass), hits,
-                            lambda d=d, sub=sub: eigen_basis(d, n_eigen, mass=options.mass, progress=sub)))
+                            lambda d=d, sub=sub: eigen_basis(d, n_eigen, mass=options.mass, progress=sub),
+                            report.check))
     lap("eigenbasis")
     bases = [_zoom_basis(b, d.vertices, options) for b, d in zip(lbos, domains)]
     k_final = min(options.k_final, bases[0].size, bases[1].size)
@@ -914,7 +930,7 @@ def _tetrahedralize_both(surfaces: list, options: MatchOptions, report: Reporter
         sub = Reporter(None if report.progress is None else lambda f, m: report(0.5 * f + 0.5 * i, m),
                        report.cancel)
         return _cached(cache, key, hits, lambda: tetrahedralize(
-            surfaces[i], options.preset, progress=sub, edge_length_fac=options.edge_length_fac))
+            surfaces[i], options.preset, progress=sub, edge_length_fac=options.edge_length_fac), sub.check)
 
     with ThreadPoolExecutor(max_workers=2) as pool:
         futures = [pool.submit(one, i) for i in (0, 1)]

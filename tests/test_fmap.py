@@ -419,3 +419,48 @@ def test_a_triangle_soup_is_refused_clearly():
     soup = core.TriMesh(corners.reshape(-1, 3), np.arange(300).reshape(100, 3))
     with pytest.raises(core.VolFMapsError, match="eigenvalues are zero"):
         core.match(soup, soup, core.MatchOptions(n_eigen=40, k_final=30, transfer_volume=False))
+
+
+def test_two_processes_sharing_a_disk_cache_compute_an_entry_once(tmp_path):
+    """Two Blender instances on one cache folder: the second waits for the first's lock and reuses its entry."""
+    import subprocess
+    import sys
+    from pathlib import Path
+
+    root = Path(__file__).resolve().parents[1]
+    script = (
+        "import sys, time, pathlib\n"
+        "from core import DiskCache\n"
+        "from core.pipeline import _cached\n"
+        "cache, marks = DiskCache(sys.argv[1]), pathlib.Path(sys.argv[2])\n"
+        "def compute():\n"
+        "    with open(marks, 'a') as fh: fh.write('computed\\n')\n"
+        "    time.sleep(2.0)\n"
+        "    return list(range(5))\n"
+        "hits = []\n"
+        "print(_cached(cache, ('slow', 1), hits, compute), hits)\n"
+    )
+    marks = tmp_path / "marks.txt"
+    procs = [subprocess.Popen([sys.executable, "-c", script, str(tmp_path / "c"), str(marks)], cwd=root,
+                              stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True) for _ in range(2)]
+    outs = [p.communicate(timeout=120) for p in procs]
+    assert all(p.returncode == 0 for p in procs), [o[1] for o in outs]
+    assert marks.read_text().count("computed") == 1
+    assert sorted(o[0].strip() for o in outs) == ["[0, 1, 2, 3, 4] ['slow']", "[0, 1, 2, 3, 4] []"]
+
+
+def test_waiting_for_a_cache_lock_honours_cancel(tmp_path):
+    from core import Cancelled, DiskCache
+
+    cache = DiskCache(tmp_path)
+    with cache.computing("key") as held:
+        assert held
+
+        def cancelled():
+            raise Cancelled("stop")
+
+        with pytest.raises(Cancelled):  # a second handle on the same lock file waits, and the check stops it
+            with DiskCache(tmp_path).computing("key", timeout=30, check=cancelled):
+                pass
+    with cache.computing("key", timeout=1) as held_again:  # released on exit
+        assert held_again

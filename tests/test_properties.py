@@ -37,7 +37,7 @@ _ANY = st.one_of(st.none(), st.booleans(), st.integers(-5, 500), st.floats(allow
 _FIELDS = ["correspondence", "basis", "space", "n_eigen", "k_init", "k_final", "zoomout_step", "zoomout",
            "fast_samples", "n_descriptors", "descriptor_subsample", "orientation_weight", "icp_iterations",
            "preset", "edge_length_fac", "mass", "orthoprods_k", "transfer_volume", "placement", "untangle",
-           "retry_mirrored", "landmarks"]
+           "retry_mirrored", "landmarks", "working_vertices", "multi_start", "landmark_weight"]
 
 
 @settings(max_examples=300, deadline=None)
@@ -84,3 +84,70 @@ def test_a_match_on_tiny_tet_meshes_with_random_options_never_escapes():
             continue
         assert np.isfinite(r.transferred_volume.vertices).all()
         assert r.surface_map.min() >= 0 and r.surface_map.max() < r.source_surface.n_vertices
+
+
+# ------------------------------------------------------------------------------------------------
+# readers and fTetWild: damaged files and damaged surfaces give a mesh or a VolFMapsError
+
+_FORMATS = [".off", ".obj", ".ply", ".stl", ".mesh"]
+
+
+@settings(max_examples=400, deadline=None)
+@given(st.sampled_from(_FORMATS), st.sampled_from(["truncate", "flip bytes", "garbage line", "empty"]),
+       st.floats(0.0, 1.0), st.integers(0, 2**31 - 1))
+def test_damaged_mesh_files_are_read_or_refused_clearly(suffix, damage, where, seed):
+    import tempfile
+    from pathlib import Path
+
+    import core
+    from core.shapes import icosphere
+
+    rng = np.random.default_rng(seed)
+    with tempfile.TemporaryDirectory() as folder:
+        path = Path(folder) / f"mesh{suffix}"
+        core.write_mesh(path, icosphere(1))
+        blob = bytearray(path.read_bytes())
+        at = int(where * len(blob))
+        if damage == "truncate":
+            blob = blob[:at]
+        elif damage == "flip bytes":
+            for i in rng.integers(0, len(blob), size=8):
+                blob[i] = int(rng.integers(0, 256))
+        elif damage == "garbage line":
+            blob[at:at] = b"\n1e999 nan -7 x 3.5.5\n"
+        else:
+            blob = bytearray()
+        path.write_bytes(bytes(blob))
+        try:
+            mesh = core.read_mesh(path)
+        except core.VolFMapsError as exc:
+            assert len(str(exc)) >= 20
+            return
+        assert np.isfinite(mesh.vertices).all()
+        cells = mesh.tets if isinstance(mesh, core.TetMesh) else mesh.faces
+        assert cells.size == 0 or (cells.min() >= 0 and cells.max() < mesh.n_vertices)
+
+
+@settings(max_examples=8, deadline=None)
+@given(st.floats(0.0, 0.5), st.floats(0.0, 0.6), st.booleans(), st.booleans(), st.integers(0, 2**31 - 1))
+def test_tetrahedralize_on_damaged_surfaces_gives_valid_tets_or_a_clear_error(noise, dropped, duplicate, flip, seed):
+    import core
+    from core.shapes import icosphere
+
+    rng = np.random.default_rng(seed)
+    sphere = icosphere(2)
+    v = sphere.vertices + noise * rng.normal(size=sphere.vertices.shape)
+    f = sphere.faces[rng.random(len(sphere.faces)) >= dropped]
+    if duplicate:
+        f = np.vstack([f, f[: len(f) // 3]])
+    if flip and len(f):
+        f = f.copy()
+        f[::2] = f[::2, ::-1]
+    try:
+        tets, embedding = core.tetrahedralize(core.TriMesh(v, f), "draft")
+    except core.VolFMapsError as exc:
+        assert len(str(exc)) >= 20
+        return
+    assert np.isfinite(tets.vertices).all()
+    assert (tets.signed_volumes > 0).all()
+    assert embedding.face.shape == (len(v),)
