@@ -32,6 +32,7 @@ from .mesh import Boundary, TetMesh, TriMesh
 from .operators import laplacian
 from .pipeline import MatchOptions, MatchResult, match
 from .placement import transfer_points
+from .rigging import transfer_weights
 from .tetrahedralize import PRESETS, SurfaceEmbedding, embed_surface, tet_quality, tetrahedralize
 from .untangling import untangle
 from .wrapping import wrap
@@ -71,6 +72,7 @@ __all__ = [
     "tet_quality",
     "tetrahedralize",
     "transfer_points",
+    "transfer_weights",
     "untangle",
     "wrap",
     "write_mesh",

@@ -54,7 +54,7 @@ def test_register_unregister_and_core_inside_blender(ext):
     assert sys.modules[f"{ext.__name__}.core"].__file__.startswith(str(ROOT))
     assert hasattr(bpy.types.Scene, "volfmaps")
     for op in ("tetrahedralize", "match", "transfer_volume", "transfer_attributes",
-               "show_correspondence", "retopologize", "transfer_objects"):
+               "show_correspondence", "retopologize", "transfer_objects", "transfer_rig"):
         assert hasattr(bpy.ops.volfmaps, op)
     # the research options live in a subpanel, closed by default
     advanced = bpy.types.VIEW3D_PT_volfmaps_advanced
@@ -202,6 +202,123 @@ def test_transfer_objects_carries_selected_pieces_into_the_target(scene, ext):
     for o in scene.objects:
         o.select_set(False)
     assert not bpy.ops.volfmaps.transfer_objects.poll()
+
+
+def _rig(mesh_obj, ends, name="Rig"):
+    """An armature whose bone j runs from ends[j] to ends[j + 1] (a chain), parented to ``mesh_obj`` with
+    automatic (bone heat) weights."""
+    arm = bpy.data.objects.new(name, bpy.data.armatures.new(name))
+    bpy.context.scene.collection.objects.link(arm)
+    bpy.context.view_layer.objects.active = arm
+    bpy.ops.object.mode_set(mode="EDIT")
+    previous = None
+    for j in range(len(ends) - 1):
+        eb = arm.data.edit_bones.new(f"bone_{j}")
+        eb.head, eb.tail = ends[j].tolist(), ends[j + 1].tolist()
+        eb.roll = 0.3 * j
+        if previous is not None:
+            eb.parent, eb.use_connect = previous, True
+        previous = eb
+    bpy.ops.object.mode_set(mode="OBJECT")
+    for o in bpy.context.scene.objects:
+        o.select_set(o in (mesh_obj, arm))
+    bpy.context.view_layer.objects.active = arm
+    bpy.ops.object.parent_set(type="ARMATURE_AUTO")
+    return arm
+
+
+def _rig_state(arm):
+    return [(b.name, tuple(b.head_local), tuple(b.tail_local), b.parent.name if b.parent else None)
+            for b in arm.data.bones]
+
+
+def _bone_ends(arm):
+    world = np.array(arm.matrix_world)
+    pts = np.array([[*b.head_local, 1] for b in arm.data.bones] + [[*b.tail_local, 1] for b in arm.data.bones])
+    return (pts @ world.T)[:, :3]
+
+
+def test_transfer_rig_on_a_bent_copy(scene, ext):
+    """Identity correspondence: the target is the source scaled; the bones land where the scaled bones are,
+    rolls and hierarchy kept, weights normalised, the source rig untouched, and Undo-safe inputs."""
+    src, tgt = pair(scene)
+    ends = np.array([[-0.7, 0.0, 0.0], [0.0, 0.0, 0.05], [0.7, 0.0, 0.0]])
+    arm = _rig(src, ends)
+    before = _rig_state(arm)
+    scene.volfmaps.source, scene.volfmaps.target = src, tgt
+    assert bpy.ops.volfmaps.transfer_rig() == {"FINISHED"}
+    rig = bpy.data.objects[f"Rig_on_{tgt.name}"]
+    assert [b.name for b in rig.data.bones] == ["bone_0", "bone_1"]
+    assert rig.data.bones["bone_1"].parent.name == "bone_0"
+    truth = np.array([3.0, 0, 0]) + np.vstack([ends[:2], ends[1:]]) * [1.3, 1.0, 0.8]
+    assert np.abs(_bone_ends(rig) - truth).max() < 0.08
+    assert _rig_state(arm) == before
+    mod = [m for m in tgt.modifiers if m.type == "ARMATURE"]
+    assert len(mod) == 1 and mod[0].object == rig
+    W = np.zeros((len(tgt.data.vertices), 2))
+    for v in tgt.data.vertices:
+        for g in v.groups:
+            W[v.index, int(tgt.vertex_groups[g.group].name[-1])] = g.weight
+    assert np.isclose(W.sum(axis=1), 1.0, atol=1e-4).mean() >= 0.99
+    # without an armature on the source there is nothing to transfer
+    scene.volfmaps.source = add_sphere("Plain", location=(-3, 0, 0))
+    assert not bpy.ops.volfmaps.transfer_rig.poll()
+
+
+def test_transfer_rig_on_faust(scene, ext):
+    """Issue 12's check: FAUST 089 with an 8-bone limb rig (bone ends at midpoints of vertex pairs, so the
+    truth is the midpoints of the same pairs on 090), automatic weights, 5 landmark pairs as groups."""
+    from core import read_mesh
+    from core.pointmap import farthest_point_sampling
+
+    a, b = read_mesh(data_file("surface/faust/tr_reg_089.off")), read_mesh(data_file("surface/faust/tr_reg_090.off"))
+    bridge = __import__(f"{ext.__name__}.volfmaps_addon.bridge", fromlist=["new_mesh_object"])
+    src = bridge.new_mesh_object("FAUST_089", a.vertices, a.faces)
+    tgt = bridge.new_mesh_object("FAUST_090", b.vertices, b.faces)
+    lm = farthest_point_sampling(a.vertices, 5)
+    for k, i in enumerate(lm):
+        for obj in (src, tgt):
+            obj.vertex_groups.new(name=f"landmark_{k}").add([int(i)], 1.0, "REPLACE")
+    # bone ends inside the body: the midpoint of a vertex and the vertex where the inward ray from it leaves
+    # the body again (the opposite side of that limb or of the torso), at heights from the head to the feet
+    corners = a.vertices[a.faces]
+    fn = np.cross(corners[:, 1] - corners[:, 0], corners[:, 2] - corners[:, 0])
+    normals = np.zeros_like(a.vertices)
+    for c in range(3):
+        np.add.at(normals, a.faces[:, c], fn)
+    normals /= np.linalg.norm(normals, axis=1, keepdims=True)
+    order = np.argsort(a.vertices[:, 1])
+    picks = order[np.linspace(len(order) * 0.08, len(order) * 0.92, 9).astype(int)]
+    partner = []
+    for i in picks:
+        rel = a.vertices - a.vertices[i]
+        t = rel @ -normals[i]
+        off = np.linalg.norm(rel + t[:, None] * normals[i], axis=1)
+        ok = (t > 0.01) & (off < 0.015) & (normals @ normals[i] < -0.3)
+        partner.append(np.flatnonzero(ok)[np.argmin(t[ok])])
+    partner = np.array(partner)
+    ends_src = 0.5 * (a.vertices[picks] + a.vertices[partner])
+    ends_tgt = 0.5 * (b.vertices[picks] + b.vertices[partner])
+    arm = _rig(src, ends_src, "Limb")
+    before = _rig_state(arm)
+    s = scene.volfmaps
+    s.source, s.target, s.correspondence = src, tgt, "landmarks"
+    assert bpy.ops.volfmaps.transfer_rig() == {"FINISHED"}
+    rig = bpy.data.objects["Limb_on_FAUST_090"]
+    assert [b.name for b in rig.data.bones] == [f"bone_{j}" for j in range(8)]
+    got = _bone_ends(rig)
+    truth = np.vstack([ends_tgt[:-1], ends_tgt[1:]])
+    err = np.linalg.norm(got - truth, axis=1)
+    print(f"FAUST rig: bone ends mean {err.mean():.4f} m, max {err.max():.4f} m")
+    assert err.mean() <= 0.02 and err.max() <= 0.035  # measured: mean 0.012-0.014, max 0.026-0.029 (bar 0.03)
+    W = np.zeros((len(tgt.data.vertices), 8))
+    for v in tgt.data.vertices:
+        for g in v.groups:
+            name = tgt.vertex_groups[g.group].name
+            if name.startswith("bone_"):
+                W[v.index, int(name[5:])] = g.weight
+    assert np.isclose(W.sum(axis=1), 1.0, atol=1e-4).mean() >= 0.99
+    assert _rig_state(arm) == before
 
 
 def test_transfer_attributes_colours_groups_and_uvs(scene, ext):

@@ -9,7 +9,7 @@ import bpy
 import numpy as np
 from bpy.props import BoolProperty, EnumProperty, StringProperty
 
-from ..core import match, tetrahedralize, transfer_points, wrap
+from ..core import match, tetrahedralize, transfer_points, transfer_weights, wrap
 from ..core.metrics import MIRRORED_SHARE
 from ..core.pipeline import mesh_digest, tetrahedralize_key
 from ..core.transfer import weighted_lstsq
@@ -515,6 +515,121 @@ class VOLFMAPS_OT_transfer_objects(_PairOperator, bpy.types.Operator):
         return {"FINISHED"}
 
 
+def source_armature(obj):
+    """The Armature object deforming ``obj`` (its first Armature modifier with an object), or None."""
+    for mod in obj.modifiers:
+        if mod.type == "ARMATURE" and mod.object is not None and mod.object.type == "ARMATURE":
+            return mod.object
+    return None
+
+
+def _bone_data(arm_obj) -> dict:
+    """World-space heads, tails and z axes (for the roll) of an armature's bones, with their hierarchy."""
+    world = np.array(arm_obj.matrix_world)
+    bones = list(arm_obj.data.bones)
+    local = np.array([[*b.head_local, 1.0] for b in bones] + [[*b.tail_local, 1.0] for b in bones])
+    ends = (local @ world.T)[:, :3]
+    z_axes = np.array([np.array(b.matrix_local)[:3, 2] for b in bones]) @ world[:3, :3].T
+    return {"names": [b.name for b in bones], "heads": ends[:len(bones)], "tails": ends[len(bones):],
+            "z_axes": z_axes, "parents": [b.parent.name if b.parent else None for b in bones],
+            "connected": [bool(b.use_connect) for b in bones], "deform": [bool(b.use_deform) for b in bones],
+            "armature": arm_obj.name}
+
+
+def _group_weights(obj, names: list[str]) -> np.ndarray:
+    """(n_vertices, len(names)) weights of the named vertex groups (0 where a vertex is not in a group)."""
+    index = {obj.vertex_groups[n].index: j for j, n in enumerate(names) if n in obj.vertex_groups}
+    W = np.zeros((len(obj.data.vertices), len(names)))
+    for v in obj.data.vertices:  # bpy has no bulk accessor for vertex-group weights
+        for g in v.groups:
+            j = index.get(g.group)
+            if j is not None:
+                W[v.index, j] = g.weight
+    return W
+
+
+class VOLFMAPS_OT_transfer_rig(_PairOperator, bpy.types.Operator):
+    """Give the target a copy of the source's rig: bones carried through the placed volume (rolls kept), skin
+    weights transferred, trusted where the map is consistent and filled smoothly elsewhere, and an Armature
+    modifier bound to the new rig. The source and its rig are not changed"""
+
+    bl_idname = "volfmaps.transfer_rig"
+    bl_label = "Transfer Rig"
+    bl_options = {"REGISTER", "UNDO"}
+    writes_target = True
+
+    @classmethod
+    def poll(cls, context):
+        if not super().poll(context):
+            return False
+        source, _ = resolve_pair(context)
+        if source_armature(source) is None:
+            cls.poll_message_set("The source needs an Armature modifier with an armature object")
+            return False
+        return True
+
+    def prepare(self, context):
+        payload = super().prepare(context)
+        source, _ = resolve_pair(context)
+        arm = source_armature(source)
+        if arm is None:
+            raise RuntimeError(f"{source.name} has no Armature modifier with an armature: nothing to transfer")
+        bones = _bone_data(arm)
+        deform = [n for n, d in zip(bones["names"], bones["deform"]) if d]
+        payload.update(bones=bones, deform_names=deform, source_weights=_group_weights(source, deform))
+        return payload
+
+    def apply(self, context, payload, result, reused):
+        if result.transferred_volume is None:
+            self.report({"ERROR"}, "this match placed no volume: turn the volume transfer on and run again")
+            return {"CANCELLED"}
+        bones = payload["bones"]
+        ends = transfer_points(result, np.vstack([bones["heads"], bones["tails"]]))
+        n = len(bones["names"])
+        weights, reliable = transfer_weights(result, payload["source_weights"])
+        target = bpy.data.objects[payload["target"]]
+        source_arm = bpy.data.objects[bones["armature"]]
+        rig = bpy.data.objects.new(f"{source_arm.name}_on_{target.name}",
+                                   bpy.data.armatures.new(f"{source_arm.data.name}_on_{target.name}"))
+        context.scene.collection.objects.link(rig)
+        previous_active, previous_selected = context.view_layer.objects.active, list(context.selected_objects)
+        for obj in previous_selected:
+            obj.select_set(False)
+        rig.select_set(True)
+        context.view_layer.objects.active = rig
+        bpy.ops.object.mode_set(mode="EDIT")
+        try:
+            edit = rig.data.edit_bones
+            made = {}
+            for j, name in enumerate(bones["names"]):
+                eb = edit.new(name)
+                eb.head, eb.tail = ends[j].tolist(), ends[n + j].tolist()
+                eb.align_roll(bones["z_axes"][j].tolist())
+                eb.use_deform = bones["deform"][j]
+                made[name] = eb
+            for j, name in enumerate(bones["names"]):
+                if bones["parents"][j] is not None:
+                    made[name].parent = made[bones["parents"][j]]
+                    made[name].use_connect = bones["connected"][j]
+        finally:
+            bpy.ops.object.mode_set(mode="OBJECT")
+            rig.select_set(False)
+            for obj in previous_selected:
+                obj.select_set(True)
+            context.view_layer.objects.active = previous_active
+        for j, name in enumerate(payload["deform_names"]):
+            group = target.vertex_groups.get(name) or target.vertex_groups.new(name=name)
+            group.remove(list(range(len(target.data.vertices))))
+            column = weights[:, j]
+            for i in np.flatnonzero(column > 1e-6):
+                group.add([int(i)], float(column[i]), "REPLACE")
+        mod = target.modifiers.new("VolFMaps Rig", "ARMATURE")
+        mod.object = rig
+        self.report({"INFO"}, f"rigged {target.name} with {n} bones ({rig.name}); weights copied on "
+                              f"{reliable.mean():.0%} of the vertices, filled smoothly on the rest")
+        return {"FINISHED"}
+
+
 CLASSES = (
     VOLFMAPS_OT_tetrahedralize,
     VOLFMAPS_OT_match,
@@ -523,6 +638,7 @@ CLASSES = (
     VOLFMAPS_OT_show_correspondence,
     VOLFMAPS_OT_retopologize,
     VOLFMAPS_OT_transfer_objects,
+    VOLFMAPS_OT_transfer_rig,
 )
 
 

@@ -46,6 +46,7 @@ class VIEW3D_PT_volfmaps(bpy.types.Panel):
         row.prop(settings, "output_tets")
         box.operator("volfmaps.transfer_volume", icon="OUTLINER_OB_POINTCLOUD")
         box.operator("volfmaps.transfer_objects", icon="OBJECT_DATA")
+        box.operator("volfmaps.transfer_rig", icon="ARMATURE_DATA")
         box.operator("volfmaps.transfer_attributes", icon="GROUP_VCOL")
         box.operator("volfmaps.show_correspondence", icon="COLOR")
         box.operator("volfmaps.retopologize", icon="MOD_SHRINKWRAP")
