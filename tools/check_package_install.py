@@ -8,6 +8,7 @@ Proves the bundled wheels work: run it with the Python of a venv that has only t
 
 from __future__ import annotations
 
+import json
 import os
 import sys
 import tempfile
@@ -53,6 +54,37 @@ def main() -> int:
         print(f"FAIL: volfmaps.match returned {result}")
         return 1
     print("OK: installed, enabled, matched:", s.last_report[:200])
+
+    # the bundled fast-simplification through a proxy match, then a rig carried onto the target
+    s.working_vertices = 100  # below the 162 vertices of the spheres: both are decimated
+    arm = bpy.data.objects.new("Rig", bpy.data.armatures.new("Rig"))
+    bpy.context.scene.collection.objects.link(arm)
+    bpy.context.view_layer.objects.active = arm
+    bpy.ops.object.mode_set(mode="EDIT")
+    first = arm.data.edit_bones.new("upper")
+    first.head, first.tail = (-0.6, 0.0, 0.0), (0.0, 0.0, 0.0)
+    second = arm.data.edit_bones.new("lower")
+    second.head, second.tail, second.parent, second.use_connect = (0.0, 0.0, 0.0), (0.6, 0.0, 0.0), first, True
+    bpy.ops.object.mode_set(mode="OBJECT")
+    for obj in bpy.context.scene.objects:
+        obj.select_set(obj.name in ("A", "Rig"))
+    bpy.ops.object.parent_set(type="ARMATURE_AUTO")
+    result = bpy.ops.volfmaps.transfer_rig()
+    rig = bpy.data.objects.get("Rig_on_B")
+    if result != {"FINISHED"} or rig is None or [b.name for b in rig.data.bones] != ["upper", "lower"]:
+        print(f"FAIL: volfmaps.transfer_rig returned {result}")
+        return 1
+    import fast_simplification
+
+    if ".local" not in fast_simplification.__file__ and "extensions" not in fast_simplification.__file__:
+        print("FAIL: fast_simplification did not come from the extension's bundled wheels")
+        return 1
+    report = json.loads(s.last_report)
+    if "decimate" not in report["timings"] or \
+            report["sizes"]["source_surface_vertices"] != len(bpy.data.objects["A"].data.vertices):
+        print(f"FAIL: the proxy match did not lift its map to the input: {report['sizes']}")
+        return 1
+    print("OK: proxy match and rig transfer from the zip:", report.get("sizes"))
     return 0
 
 
