@@ -255,9 +255,6 @@ def untangle(
         det = np.einsum("ij,ij->i", c0, k0)
         return (c0, c1, c2), (k0, k1, k2), det
 
-    def jacobians(Xfull: np.ndarray) -> tuple[tuple, tuple, np.ndarray]:
-        return jacobians_of_free(Xfull[free].ravel())
-
     def energy(x: np.ndarray, eps: float) -> tuple[float, np.ndarray]:
         evaluations[0] += 1
         if evaluations[0] % 16 == 0:
@@ -279,7 +276,7 @@ def untangle(
             np.add.at(grad, a_slot, 2.0 * a_weight[:, None] * diff)
         return F, grad.ravel()
 
-    _, _, det = jacobians(X)
+    _, _, det = jacobians_of_free(X[free].ravel())
     info = {"inverted_before": int((det <= 0).sum()), "det_min_before": float(det.min()) if len(det) else 0.0}
     x = X[free].ravel()
     eps = 1.0
@@ -293,9 +290,7 @@ def untangle(
                                         "ftol": 1e-12})
             x = res.x
             E = energy(x, eps)[0]
-            Xfull = X.copy()
-            Xfull[free] = x.reshape(-1, 3)
-            det = jacobians(Xfull)[2]
+            det = jacobians_of_free(x)[2]
             det_min = float(det.min())
             n_inv = int((det <= 0).sum())
             report(min(steps / max_outer, 0.99), f"untangling: {n_inv} inverted tets, step {steps}")
