@@ -145,6 +145,16 @@ class MatchOptions:
         same tets and bases, and keep the less mirrored result (``diagnostics["mirrored_retry"]``
         says what happened). On by default; the paper has no such step. FAUST 089 -> 090 surface:
         0.055 m -> 0.020 m.
+    bijective_iterations : int or None
+        After ZoomOut, this many rounds of a one-to-one point map (a linear assignment) and the functional
+        map fitted to it (:mod:`core.bijective`; surface correspondence only, up to
+        :data:`core.bijective.MAX_ASSIGNMENT_CELLS`); stops early when a round changes under 0.5% of the
+        map, and gives up when the map does not settle. None (default): 6 when the two surfaces have the
+        same number of vertices (a shared template: a bijection is the truth), else 0; 0 in :meth:`paper`.
+        FAUST 089 -> 090: automatic 0.0203 -> 0.0158 m, 5 landmarks 0.0164 -> 0.0085 m, coverage 87% ->
+        100%, about 8 s per round at 6,890 vertices. Between differently meshed shapes a bijection is not
+        the truth and it made maps worse (FAUST_r 0.0125 -> 0.0356, TOSCA dog on proxies 0.0245 ->
+        0.0501; ``docs/matching.md``).
     """
 
     correspondence: str = "auto"
@@ -173,6 +183,7 @@ class MatchOptions:
     untangle: bool = True
     retry_mirrored: bool = True
     working_vertices: int | None = 8000
+    bijective_iterations: int | None = None
 
     @classmethod
     def paper(cls, **changes) -> MatchOptions:
@@ -180,7 +191,8 @@ class MatchOptions:
         descriptors, ZoomOut to 120 in steps of 5, no orientation term, no retry, Alg. 1 placement with no
         untangling. Keyword arguments override single fields (e.g. ``correspondence="landmarks"``)."""
         base = cls(space="volume", k_init=20, orientation_weight=0.0, retry_mirrored=False, placement="alg1",
-                   untangle=False, landmark_weight=0.0, multi_start=False, working_vertices=None)
+                   untangle=False, landmark_weight=0.0, multi_start=False, working_vertices=None,
+                   bijective_iterations=0)
         if changes.get("space") == "surface":  # the surface comparison of the paper places no volume
             changes = {"transfer_volume": False, **changes}
         return replace(base, **changes)
@@ -222,11 +234,13 @@ class MatchOptions:
             else self.orientation_weight,
         }
         for name in ("n_eigen", "k_final", "zoomout_step", "fast_samples", "n_descriptors",
-                     "descriptor_subsample", "orthoprods_k", "icp_iterations", "k_init"):
+                     "descriptor_subsample", "orthoprods_k", "icp_iterations", "k_init", "bijective_iterations"):
             value = resolved.get(name, getattr(self, name))
+            if value is None and name == "bijective_iterations":
+                continue
             if isinstance(value, bool) or not isinstance(value, (int, np.integer)):
                 raise VolFMapsError(f"options.{name} must be an integer, got {value!r}")
-            if value < (0 if name == "icp_iterations" else 1):
+            if value < (0 if name in ("icp_iterations", "bijective_iterations") else 1):
                 raise VolFMapsError(f"options.{name} must be a positive integer, got {value}")
             resolved[name] = int(value)
         wv = self.working_vertices
@@ -481,7 +495,8 @@ def match(
         # the surface correspondence needs no tets: fTetWild runs meanwhile, in its child processes
         volumes = _BackgroundTetrahedralization([source, target], options, cancel, cache)
     try:
-        result, options = _estimate(source, target, options, given.k_init is None, report.sub(0.0, 0.9), cache)
+        result, options = _estimate(source, target, options, given.k_init is None, report.sub(0.0, 0.75), cache)
+        _refine_one_to_one(result, options, report.sub(0.75, 0.9))
         if volumes is not None:
             report(0.9, "waiting for the tetrahedralisation")
             volumes.collect_into(result)
@@ -550,6 +565,69 @@ def _match_on_proxies(source: TriMesh, target: TriMesh, given: MatchOptions, opt
     d["options"] = options.to_dict()
     report(1.0, "match done")
     return r
+
+
+#: The one-to-one refinement runs when ZoomOut's map already uses this share of the vertices. Measured: FAUST
+#: 87%, TOSCA dog 69% and horse 77% (the refinement helps), cat -> lion 33% (it made the map worse, 0.197 ->
+#: 0.249, and each assignment took 36 s).
+ONE_TO_ONE_MIN_USED = 0.5
+
+
+def _refine_one_to_one(result: MatchResult, options: MatchOptions, report: Reporter) -> None:
+    """Make the surface maps one-to-one and refine the map with them (:mod:`core.bijective`), in place."""
+    from .bijective import MAX_ASSIGNMENT_CELLS, bijective_refine, inverse_map
+
+    surfaces = [result.source_surface, result.target_surface]
+    iterations = options.bijective_iterations
+    if iterations is None:
+        iterations = 6 if surfaces[0].n_vertices == surfaces[1].n_vertices else 0
+    skip = None
+    if iterations == 0 and options.bijective_iterations is None:
+        skip = "different vertex counts (bijective_iterations=None refines shapes sharing a template only)"
+    elif iterations == 0:
+        skip = "bijective_iterations=0"
+    elif options.correspondence == "identity":
+        skip = "identity correspondence (already exact)"
+    elif options.space != "surface":
+        skip = "volumetric correspondence (space='volume')"
+    elif len(np.unique(result.surface_map)) < ONE_TO_ONE_MIN_USED * min(s.n_vertices for s in surfaces):
+        skip = (f"ZoomOut's map uses only {len(np.unique(result.surface_map))} of {surfaces[0].n_vertices} "
+                "source vertices: too far from one-to-one to refine (a hard or wrong map)")
+    elif surfaces[0].n_vertices * surfaces[1].n_vertices > MAX_ASSIGNMENT_CELLS:
+        skip = (f"{surfaces[1].n_vertices} x {surfaces[0].n_vertices} vertices is above "
+                f"core.bijective.MAX_ASSIGNMENT_CELLS; lower working_vertices to refine")
+    if skip is not None:
+        result.diagnostics["one_to_one"] = {"iterations": 0, "skipped": skip}
+        return
+    start = time.perf_counter()
+    k2, k1 = result.C.shape
+    embeddings = [result.source_embedding, result.target_embedding]
+    phi = [b.functions[:, :k] for b, k in ((result.source_basis, k1), (result.target_basis, k2))]
+    phi = [p if e is None else e.interpolate(p) for p, e in zip(phi, embeddings)]
+    feats = _landmark_features(list(result.lbo_bases), embeddings, options.landmarks, options.landmark_weight)
+    feats = [f if f is None or e is None else e.interpolate(f) for f, e in zip(feats, embeddings)]
+    weights = np.asarray(surface_mass(surfaces[1].vertices, surfaces[1].faces).diagonal())
+    C, surface_map, changed = bijective_refine(result.C, phi[0], phi[1], weights, iterations,
+                                               feats[0], feats[1], report, tolerance=0.005, unstable=(0.8, 0.5))
+    seconds = round(time.perf_counter() - start, 4)
+    d = result.diagnostics
+    d["timings"]["one_to_one"] = seconds
+    if surface_map is None:
+        d["one_to_one"] = {"iterations": 0, "changed": [round(c, 5) for c in changed], "seconds": seconds,
+                           "skipped": "the map did not settle (far from one-to-one): ZoomOut's map kept"}
+        return
+    result.C = C
+    result.surface_map = surface_map
+    fallback = fmap_to_pointmap(C.T, phi[1], phi[0], report, feats[1], feats[0])
+    result.source_surface_map = inverse_map(surface_map, surfaces[0].n_vertices, fallback)
+    d["surface_orientation_reversed"] = orientation_reversal(surface_map, surfaces[0], surfaces[1])
+    if options.basis == "lbo":
+        k = min(k1, k2)
+        lbos = result.lbo_bases
+        d["fmap_orthogonality"] = fmap_orthogonality(C[:k, :k])
+        d["fmap_laplacian_commutativity"] = fmap_laplacian_commutativity(C[:k, :k], lbos[0].evals[:k],
+                                                                         lbos[1].evals[:k])
+    d["one_to_one"] = {"iterations": len(changed), "changed": [round(c, 5) for c in changed], "seconds": seconds}
 
 
 def _estimate(source, target, options: MatchOptions, automatic_size: bool, report: Reporter, cache) -> tuple:

@@ -67,7 +67,7 @@ def test_match_on_proxies_is_as_accurate_as_full_resolution(pair):
     ids = farthest_point_sampling(source.vertices, 6)
     lm = np.column_stack([ids, ids])
     full = match(source, target, MatchOptions(correspondence="landmarks", landmarks=lm, working_vertices=None,
-                                               transfer_volume=False))
+                                               transfer_volume=False, bijective_iterations=0))
     proxy = match(source, target, MatchOptions(correspondence="landmarks", landmarks=lm, working_vertices=2000))
     assert proxy.surface_map.shape == (target.n_vertices,)
     assert proxy.source_surface_map.shape == (source.n_vertices,)

@@ -101,6 +101,9 @@ def _parser() -> argparse.ArgumentParser:
         m.add_argument("--working-vertices", type=int, default=8000,
                        help="match meshes with more vertices on decimated copies of about this many, lifting the "
                             "map back to every vertex (default 8000; 0: full resolution)")
+        m.add_argument("--one-to-one", type=int, default=-1,
+                       help="rounds that make the map one-to-one and refine it (default -1: 6 when both meshes "
+                            "have the same vertex count, else off; 0: off, as in the paper)")
         m.add_argument("--zoomout", choices=["full", "fast"], default="full",
                        help="full-resolution ZoomOut or fast ZoomOut on samples (default: full)")
         if name == "transfer":
@@ -209,6 +212,7 @@ def main(argv: list[str] | None = None) -> int:
             settings.k_final = args.k_final
             settings.zoomout = args.zoomout
             settings.working_vertices = args.working_vertices
+            settings.one_to_one = args.one_to_one
             settings.space = args.space
             settings.retry_mirrored = not args.no_retry_mirrored
             settings.untangle = not args.no_untangle

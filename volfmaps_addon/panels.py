@@ -99,6 +99,7 @@ class VIEW3D_PT_volfmaps_advanced(bpy.types.Panel):
             layout.prop(settings, "retry_mirrored")
         layout.prop(settings, "zoomout")
         layout.prop(settings, "working_vertices")
+        layout.prop(settings, "one_to_one")
         layout.prop(settings, "cache_directory")
 
 

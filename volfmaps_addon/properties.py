@@ -112,6 +112,13 @@ class VolFMapsSettings(bpy.types.PropertyGroup):
                     "the map is lifted back to every vertex: FAUST subdivided to 110k vertices matches in about "
                     "2x the time of 6.9k with a similar error (bench/bench_scale.py). 0: full resolution",
     )
+    one_to_one: IntProperty(
+        name="One-to-one rounds", default=-1, min=-1, max=20,
+        description="Rounds that make the map one-to-one (every vertex used once) and refine it. -1: automatic, "
+                    "6 when both meshes have the same vertex count (a shared template), else off. FAUST: "
+                    "automatic 0.020 -> 0.016 m, 5 landmarks 0.016 -> 0.009 m, 100% of the source used, about "
+                    "8 s per round at 7k vertices; between differently meshed shapes it made maps worse. 0: off",
+    )
     cache_directory: StringProperty(
         name="Keep tet meshes in", default="", subtype="DIR_PATH",
         description="Folder where tetrahedralisations and eigenbases are kept between sessions, so a match "
@@ -141,6 +148,7 @@ class VolFMapsSettings(bpy.types.PropertyGroup):
             preset=self.preset,
             edge_length_fac=self.edge_length_fac(),
             working_vertices=None if self.working_vertices == 0 else max(self.working_vertices, 100),
+            bijective_iterations=None if self.one_to_one < 0 else self.one_to_one,
         )
 
     def edge_length_fac(self) -> float | None:

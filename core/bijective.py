@@ -1,0 +1,187 @@
+"""Bijective refinement: ZoomOut's point-map step replaced by a one-to-one assignment.
+
+Nearest-neighbour point maps are many-to-one: on FAUST 089 -> 090 the product's map hits 87% of the source
+and leaves the rest unmatched. Here each point-map step is a linear assignment (every target vertex its own
+source vertex, minimising the summed squared spectral distances; :func:`scipy.optimize.linear_sum_assignment`),
+and the functional map is fitted again from it, as in ZoomOut at a fixed size. Bijectivity is the constraint
+that Discrete Optimization (Ren et al. 2021) and BCICP (Ren et al. 2018) add softly; an exact assignment gives
+it in full, and iterating it improves the map itself.
+
+Measured on FAUST 089 -> 090 (``docs/matching.md``), starting from the product's ZoomOut map:
+
+=========  =============  ===============  ========
+iteration  automatic (m)  5 landmarks (m)  coverage
+=========  =============  ===============  ========
+0 (NN)     0.0203         0.0164           87%
+1          0.0192         0.0160           100%
+3          0.0166         0.0130           100%
+6          0.0158                          100%
+=========  =============  ===============  ========
+
+Why SciPy's dense solver and not a sparse one: on the same problem, SciPy's sparse
+``min_weight_full_bipartite_matching`` on 15 candidates per vertex did not finish in 120 s, ``lap.lapmod``
+returned maps twice as wrong (its candidate graph lacked a perfect matching), a hand-written auction had not
+converged after 100,000 rounds, and the dense ``lap.lapjv`` took 61 s. The dense SciPy solver takes 6-10 s at
+6,890 vertices; its costs are an ``n2 x n1`` float64 array, so the refinement runs only up to
+:data:`MAX_ASSIGNMENT_CELLS` (larger inputs are matched on proxies by default, :mod:`core.proxy`).
+"""
+
+from __future__ import annotations
+
+import numpy as np
+from scipy.optimize import linear_sum_assignment
+from scipy.spatial.distance import cdist
+
+from .errors import VolFMapsError
+from .pointmap import nearest_neighbors
+from .progress import CancelFlag, ProgressCallback, Reporter
+
+__all__ = ["MAX_ASSIGNMENT_CELLS", "assignment_map", "bijective_refine", "inverse_map"]
+
+#: Largest ``n_target * n_source`` the refinement assigns (costs of 8 bytes each: 1.3 GB at the limit;
+#: two 12,000-vertex shapes). The default working resolution (8,000) keeps below it.
+MAX_ASSIGNMENT_CELLS = 160_000_000
+
+
+def _embeddings(C_12, phi1, phi2, features1, features2) -> tuple[np.ndarray, np.ndarray]:
+    k2, k1 = C_12.shape
+    queries, points = phi2[:, :k2], phi1[:, :k1] @ C_12.T
+    if features1 is not None and features2 is not None:
+        queries, points = np.hstack([queries, features2]), np.hstack([points, features1])
+    return queries, points
+
+
+def assignment_map(
+    C_12: np.ndarray,
+    phi1: np.ndarray,
+    phi2: np.ndarray,
+    features1: np.ndarray | None = None,
+    features2: np.ndarray | None = None,
+) -> np.ndarray:
+    """One-to-one point map of a functional map: a linear assignment in the spectral embedding.
+
+    Parameters
+    ----------
+    C_12 : (k2, k1) float ndarray
+    phi1 : (n1, k1) float ndarray
+        Shape 1's functions on the vertices that may be matched.
+    phi2 : (n2, k2) float ndarray
+    features1, features2 : (n1, d), (n2, d) float ndarrays, optional
+        Corresponding functions appended to both embeddings (landmark constraints), as in
+        :func:`core.pointmap.fmap_to_pointmap`.
+
+    Returns
+    -------
+    (n2,) int ndarray
+        ``p2p_21``. With ``n2 <= n1`` every target vertex gets a source vertex of its own; with ``n2 > n1``
+        every source vertex is the image of exactly one target vertex chosen by the assignment, and the
+        other target vertices take their nearest neighbour.
+    """
+    n1, n2 = len(phi1), len(phi2)
+    if n1 * n2 > MAX_ASSIGNMENT_CELLS:
+        raise VolFMapsError(
+            f"a one-to-one assignment of {n2} x {n1} vertices needs {8 * n1 * n2 / 1e9:.1f} GB: lower "
+            "working_vertices, or set bijective_iterations=0"
+        )
+    queries, points = _embeddings(C_12, phi1, phi2, features1, features2)
+    cost = cdist(queries, points, "sqeuclidean")
+    p2p = np.empty(n2, dtype=np.int64)
+    if n2 <= n1:
+        rows, cols = linear_sum_assignment(cost)
+        p2p[rows] = cols
+    else:
+        sources, targets = linear_sum_assignment(cost.T)
+        p2p[:] = np.argmin(cost, axis=1)
+        p2p[targets] = sources
+    return p2p
+
+
+def inverse_map(p2p_21: np.ndarray, n1: int, fallback_12: np.ndarray) -> np.ndarray:
+    """The other direction of a (partly) one-to-one map: each source vertex's preimage, else ``fallback_12``.
+
+    Parameters
+    ----------
+    p2p_21 : (n2,) int ndarray
+    n1 : int
+    fallback_12 : (n1,) int ndarray
+        Used where no target vertex maps to a source vertex.
+
+    Returns
+    -------
+    (n1,) int ndarray
+        Where several target vertices map to one source vertex, the last of them.
+    """
+    p2p_12 = np.array(fallback_12, dtype=np.int64, copy=True)
+    p2p_12[np.asarray(p2p_21, dtype=np.int64)] = np.arange(len(p2p_21))
+    return p2p_12[:n1]
+
+
+def bijective_refine(
+    C_12: np.ndarray,
+    phi1: np.ndarray,
+    phi2: np.ndarray,
+    weights2: np.ndarray,
+    iterations: int,
+    features1: np.ndarray | None = None,
+    features2: np.ndarray | None = None,
+    progress: ProgressCallback | None = None,
+    cancel: CancelFlag = None,
+    tolerance: float = 0.0,
+    unstable: tuple[float, float] | None = None,
+) -> tuple[np.ndarray, np.ndarray | None, list[float]]:
+    """Alternate one-to-one point maps and functional maps fitted to them, at the size of ``C_12``.
+
+    Parameters
+    ----------
+    C_12 : (k2, k1) float ndarray
+        The starting map (ZoomOut's).
+    phi1 : (n1, k1) float ndarray
+    phi2 : (n2, k2) float ndarray
+    weights2 : (n2,) float ndarray
+        Lumped masses of shape 2's vertices: the fit is ``argmin_C sum_i w_i |C^T phi2_i - phi1_p(i)|^2``
+        (for a mass-orthonormal basis, ``Phi2^T A2 Phi1[p]`` as in ZoomOut).
+    iterations : int
+        Assignments (each 6-10 s at 6,890 vertices). At least 1.
+    features1, features2 : optional
+        See :func:`assignment_map`.
+    progress, cancel
+        See :mod:`core.progress`; cancel is checked between assignments.
+    tolerance : float
+        Stop early once an assignment changes the images of fewer than this share of target vertices
+        (0: run every iteration).
+    unstable : (float, float), optional
+        ``(first, later)``: give up when the first assignment changes more than ``first`` of the
+        nearest-neighbour map, or a later one more than ``later`` of the previous assignment. Such a map is
+        far from any one-to-one map and does not settle: on TOSCA cat -> lion (automatic) the rounds kept
+        changing 71-93% of the images, the error rose from 0.197 to 0.249 and each round took 36 s.
+
+    Returns
+    -------
+    C : (k2, k1) float ndarray
+        Fitted to the last assignment (``C_12`` itself when it gave up).
+    p2p_21 : (n2,) int ndarray or None
+        The last assignment; None when it gave up (``unstable``).
+    changed : list of float
+        Share of target vertices whose image changed, per iteration (the first against the nearest-neighbour map).
+    """
+    report = Reporter(progress, cancel)
+    if int(iterations) < 1:
+        raise VolFMapsError("bijective_refine needs at least 1 iteration")
+    sqrt_w = np.sqrt(np.maximum(np.asarray(weights2, dtype=np.float64), 0.0))[:, None]
+    k2, k1 = C_12.shape
+    queries, points = _embeddings(C_12, phi1, phi2, features1, features2)
+    previous = nearest_neighbors(queries, points)
+    C = np.array(C_12, dtype=np.float64)
+    changed: list[float] = []
+    for it in range(int(iterations)):
+        report(it / int(iterations), f"one-to-one map {it + 1}/{iterations}")
+        p2p = assignment_map(C, phi1, phi2, features1, features2)
+        changed.append(float(np.mean(p2p != previous)))
+        if unstable is not None and changed[-1] > unstable[0 if it == 0 else 1]:
+            return np.array(C_12, dtype=np.float64), None, changed
+        previous = p2p
+        C = np.linalg.lstsq(sqrt_w * phi2[:, :k2], sqrt_w * phi1[p2p, :k1], rcond=None)[0]
+        if changed[-1] < tolerance:
+            break
+    report(1.0, "one-to-one map done")
+    return C, previous, changed

@@ -1,0 +1,107 @@
+"""One-to-one refinement (core.bijective): exact assignments, and maps that improve on nearest neighbours.
+
+Known correspondences: a permuted copy of an embedding (the assignment must undo the permutation exactly),
+and a bumpy blob with a smooth deformation of it (same vertex numbering, so the truth is the identity).
+"""
+
+import numpy as np
+import pytest
+
+import core
+from core import MatchOptions, VolFMapsError, match
+from core.basis import eigen_basis
+from core.bijective import assignment_map, bijective_refine, inverse_map
+from core.metrics import coverage
+from core.operators import surface_mass
+from core.pointmap import fmap_to_pointmap, pointmap_to_fmap
+from core.shapes import icosphere
+
+
+@pytest.fixture(scope="module")
+def blob_pair():
+    sphere = icosphere(3)  # 642 vertices
+    x, y, z = sphere.vertices.T
+    blob = sphere.vertices * np.column_stack([1.6 + 0.3 * np.tanh(3 * x), 1.0 + 0.25 * y**2, 0.7 + 0.2 * z])
+    source = core.TriMesh(blob, sphere.faces)
+    bx, by, bz = blob.T
+    return source, core.TriMesh(np.column_stack([bx, by + 0.25 * bx**2, bz + 0.1 * np.sin(2 * by)]), sphere.faces)
+
+
+def test_assignment_undoes_a_permutation_exactly():
+    rng = np.random.default_rng(0)
+    phi1 = rng.normal(size=(300, 8))
+    perm = rng.permutation(300)
+    phi2 = phi1[perm] + 1e-3 * rng.normal(size=(300, 8))
+    p2p = assignment_map(np.eye(8), phi1, phi2)
+    np.testing.assert_array_equal(p2p, perm)
+
+
+def test_assignment_of_unequal_sizes_is_one_to_one_on_the_smaller_side():
+    rng = np.random.default_rng(1)
+    phi1 = rng.normal(size=(200, 6))
+    more = assignment_map(np.eye(6), phi1, rng.normal(size=(260, 6)))  # every source the image of one target
+    assert more.shape == (260,) and len(np.unique(more)) == 200
+    fewer = assignment_map(np.eye(6), phi1, rng.normal(size=(150, 6)))  # distinct images
+    assert fewer.shape == (150,) and len(np.unique(fewer)) == 150 and fewer.max() < 200
+
+
+def test_inverse_map_uses_preimages_and_falls_back_elsewhere():
+    p2p_21 = np.array([2, 0, 3])
+    np.testing.assert_array_equal(inverse_map(p2p_21, 5, np.full(5, 9)), [1, 9, 0, 2, 9])
+
+
+def test_bijective_refinement_beats_nearest_neighbours_on_a_known_deformation(blob_pair):
+    """From a perturbed ground-truth map, the one-to-one refinement covers every vertex and is more accurate
+    than the nearest-neighbour map of the same start."""
+    source, target = blob_pair
+    b1, b2 = eigen_basis(source, 31), eigen_basis(target, 31)
+    k = 30
+    phi1, phi2 = b1.functions[:, :k], b2.functions[:, :k]
+    C_true = pointmap_to_fmap(np.arange(target.n_vertices), phi1, phi2, b2.mass)
+    rng = np.random.default_rng(2)
+    C0 = C_true + 0.08 * rng.normal(size=C_true.shape) * np.abs(C_true).max()
+
+    def error(p2p):
+        return float(np.linalg.norm(source.vertices[p2p] - source.vertices, axis=1).mean())
+
+    nn = fmap_to_pointmap(C0, phi1, phi2)
+    weights = np.asarray(surface_mass(target.vertices, target.faces).diagonal())
+    C, p2p, changed = bijective_refine(C0, phi1, phi2, weights, 4)
+    assert len(np.unique(p2p)) == source.n_vertices and coverage(p2p, source) == pytest.approx(1.0)
+    assert coverage(nn, source) < 0.95
+    assert error(p2p) < 0.8 * error(nn)
+    assert len(changed) == 4 and changed[0] > changed[-1]
+    assert C.shape == C0.shape
+
+
+def test_match_defaults_refine_one_to_one_and_paper_does_not(blob_pair):
+    source, target = blob_pair
+    assert MatchOptions().bijective_iterations is None and MatchOptions.paper().bijective_iterations == 0
+    lm = np.array([[0, 0], [100, 100], [300, 300], [500, 500], [640, 640]])
+    opts = dict(correspondence="landmarks", landmarks=lm, transfer_volume=False, n_eigen=60, k_final=40)
+    plain = match(source, target, MatchOptions(bijective_iterations=0, **opts))
+    refined = match(source, target, MatchOptions(bijective_iterations=3, **opts))
+    d = refined.diagnostics["one_to_one"]
+    assert 1 <= d["iterations"] <= 3 and plain.diagnostics["one_to_one"]["iterations"] == 0
+    assert len(np.unique(refined.surface_map)) == target.n_vertices
+    truth = np.arange(target.n_vertices)
+
+    def error(r):
+        return float(np.linalg.norm(source.vertices[r.surface_map] - source.vertices[truth], axis=1).mean())
+
+    assert error(refined) <= 1.05 * error(plain)
+    # the source-to-target map is the inverse of the one-to-one map
+    np.testing.assert_array_equal(refined.source_surface_map[refined.surface_map], truth)
+    again = match(source, target, MatchOptions(bijective_iterations=3, **opts))
+    np.testing.assert_array_equal(again.surface_map, refined.surface_map)
+    # by default: refined when the vertex counts agree (a shared template), not between different meshings
+    assert match(source, target, MatchOptions(**opts)).diagnostics["one_to_one"]["iterations"] >= 1
+    finer = core.shapes.subdivide(target, 1)
+    skipped = match(source, finer, MatchOptions(**opts)).diagnostics["one_to_one"]
+    assert skipped["iterations"] == 0 and "vertex counts" in skipped["skipped"]
+
+
+@pytest.mark.parametrize("value", [-1, "3", 2.5, True])
+def test_bad_bijective_iterations_are_rejected(value):
+    with pytest.raises(VolFMapsError, match="bijective_iterations"):
+        MatchOptions(bijective_iterations=value).validated()
