@@ -28,10 +28,11 @@ def test_wrap_of_a_same_connectivity_pair_lands_on_the_truth():
 
 
 def test_wrap_on_faust_removes_most_collapses_and_flips():
-    """FAUST 089 -> 090 with 5 landmarks. Snapping to the matched vertices (the old Retopologize) flips 29%
-    of the faces and collapses vertices onto each other; measured after wrap: error 0.0158 m (0.0170 before),
-    5.9% of faces flipped against the true target's, every vertex on the surface. The issue's bars (0.015 m,
-    0.5% flips) are not met yet (docs/matching.md)."""
+    """FAUST 089 -> 090 with 5 landmarks. With nearest-neighbour maps, snapping to the matched vertices (the old
+    Retopologize) flipped 29% of the faces and collapsed vertices onto each other. The default map is now
+    one-to-one (FAUST shares a template): snapped, no two vertices meet and 7.1% of the faces flip; after wrap
+    the error is 0.0085 m and 1.4% of the faces flip (5.9% before the one-to-one map), every vertex on the
+    surface. The issue's 0.5% flip bar is not met yet (docs/matching.md)."""
     folder = data_file("surface/faust/tr_reg_089.off").parent
     src, tgt = read_mesh(folder / "tr_reg_089.off"), read_mesh(folder / "tr_reg_090.off")
     lm = farthest_point_sampling(tgt.vertices, 5)
@@ -40,11 +41,12 @@ def test_wrap_on_faust_removes_most_collapses_and_flips():
     snapped = TriMesh(tgt.vertices[r.source_surface_map], src.faces)
     wrapped = wrap(r)
     before, after = (wrap_quality(m, tgt, _normals(tgt)) for m in (snapped, wrapped))
-    assert before["min_vertex_distance"] == 0.0 and before["flipped_faces"] > 0.2
+    assert r.diagnostics["one_to_one"]["iterations"] >= 1
+    assert before["min_vertex_distance"] > 0.0 and before["flipped_faces"] > 0.03
     assert after["max_surface_distance"] < 1e-3 and after["min_vertex_distance"] > 0.0
-    assert after["flipped_faces"] < 0.08
+    assert after["flipped_faces"] < 0.03
     error = np.linalg.norm(wrapped.vertices - tgt.vertices, axis=1).mean()
-    assert error < 0.0165
+    assert error < 0.0100
 
 
 def test_wrap_refuses_bad_settings():
