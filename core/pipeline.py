@@ -41,6 +41,7 @@ from .placement import (
     volume_map_from_placement,
 )
 from .pointmap import farthest_point_sampling, fmap_to_pointmap, pointmap_to_fmap, sample_cell_masses
+from .precise import SurfacePoints, vertex_to_point_map
 from .progress import CancelFlag, ProgressCallback, Reporter, _is_cancelled
 from .spectral_metrics import fmap_laplacian_commutativity, fmap_orthogonality
 from .tetrahedralize import (
@@ -323,6 +324,9 @@ class MatchResult:
     lbo_bases : (Basis, Basis) or None
         The Laplace-Beltrami bases of the two domains (the same objects as ``source_basis`` and
         ``target_basis`` for ``basis="lbo"``).
+
+    The precise (vertex-to-point) maps, computed on first use and kept: :meth:`surface_points` (each target
+    surface vertex to a point of the source surface) and :meth:`source_surface_points` (the other way).
     """
 
     surface_map: np.ndarray
@@ -342,6 +346,34 @@ class MatchResult:
     extrapolated_volume: TetMesh | None
     diagnostics: dict
     lbo_bases: tuple | None = None
+    _precise: dict = field(default_factory=dict, repr=False)
+
+    def _surface_functions(self) -> tuple[np.ndarray, np.ndarray]:
+        k2, k1 = self.C.shape
+        phi = [b.functions[:, :k] for b, k in ((self.source_basis, k1), (self.target_basis, k2))]
+        return tuple(p if e is None else e.interpolate(p)
+                     for p, e in zip(phi, (self.source_embedding, self.target_embedding)))
+
+    def surface_points(self) -> SurfacePoints:
+        """For each target surface vertex, its point on the source surface (a face and barycentric weights).
+
+        The continuous counterpart of :attr:`surface_map` (:func:`core.precise.vertex_to_point_map`): pull a
+        source function back with ``points.interpolate(result.source_surface, values)``.
+        """
+        if "target" not in self._precise:
+            phi1, phi2 = self._surface_functions()
+            self._precise["target"] = vertex_to_point_map(self.C, phi1, phi2, self.source_surface,
+                                                          self.surface_map)
+        return self._precise["target"]
+
+    def source_surface_points(self) -> SurfacePoints:
+        """For each source surface vertex, its point on the target surface: the continuous counterpart of
+        :attr:`source_surface_map` (what :func:`core.wrap` lays the source's mesh on)."""
+        if "source" not in self._precise:
+            phi1, phi2 = self._surface_functions()
+            self._precise["source"] = vertex_to_point_map(self.C.T, phi2, phi1, self.target_surface,
+                                                          self.source_surface_map)
+        return self._precise["source"]
 
 
 def surface_domain(surface: TriMesh) -> tuple[TriMesh, SurfaceEmbedding | None]:
