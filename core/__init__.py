@@ -17,6 +17,7 @@ Public API (stable names other tools rely on):
 from . import metrics
 from .basis import Basis, cmh_basis, eigen_basis, lbo_basis, orthoprods_basis
 from .cache import DiskCache
+from .confidence import MapConfidence, map_confidence
 from .eigen import EigenResult, eigensolve
 from .errors import (
     Cancelled,
@@ -32,6 +33,7 @@ from .mesh import Boundary, TetMesh, TriMesh
 from .operators import laplacian
 from .pipeline import MatchOptions, MatchResult, match
 from .placement import transfer_points
+from .precise import SurfacePoints
 from .rigging import transfer_weights
 from .tetrahedralize import PRESETS, SurfaceEmbedding, embed_surface, tet_quality, tetrahedralize
 from .untangling import untangle
@@ -46,6 +48,7 @@ __all__ = [
     "DiskCache",
     "EigenResult",
     "FmapEnergyWeights",
+    "MapConfidence",
     "MatchOptions",
     "MatchResult",
     "MeshError",
@@ -53,6 +56,7 @@ __all__ = [
     "PRESETS",
     "SolverError",
     "SurfaceEmbedding",
+    "SurfacePoints",
     "TetMesh",
     "TetrahedralizationError",
     "TriMesh",
@@ -63,6 +67,7 @@ __all__ = [
     "embed_surface",
     "laplacian",
     "lbo_basis",
+    "map_confidence",
     "match",
     "metrics",
     "orthoprods_basis",

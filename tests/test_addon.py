@@ -358,6 +358,12 @@ def test_show_correspondence_and_retopologize(scene, ext):
     src.data.color_attributes["volfmaps_correspondence"].data.foreach_get("color", src_rgb)
     tgt.data.color_attributes["volfmaps_correspondence"].data.foreach_get("color", tgt_rgb)
     assert np.abs(src_rgb - tgt_rgb).mean() < 0.05  # identical spheres: colours carried over
+    # the confidence colours and the verdict: an exact identity map is green everywhere and called good
+    conf = np.zeros(len(tgt.data.vertices) * 4, dtype=np.float32)
+    tgt.data.color_attributes["volfmaps_confidence_colors"].data.foreach_get("color", conf)
+    conf = conf.reshape(-1, 4)
+    assert (conf[:, 1] > conf[:, 0]).mean() > 0.95 and (conf[:, 2] < 0.5).all()
+    assert json.loads(scene.volfmaps.last_report)["verdict"].startswith("Good map")
     assert bpy.ops.volfmaps.retopologize() == {"FINISHED"}
     wrapped = bpy.data.objects["Src_wrapped_to_Tgt"]
     assert len(wrapped.data.vertices) == len(src.data.vertices)

@@ -9,7 +9,7 @@ import bpy
 import numpy as np
 from bpy.props import BoolProperty, EnumProperty, StringProperty
 
-from ..core import match, tetrahedralize, transfer_points, transfer_weights, wrap
+from ..core import map_confidence, match, tetrahedralize, transfer_points, transfer_weights, wrap
 from ..core.metrics import MIRRORED_SHARE
 from ..core.pipeline import mesh_digest, tetrahedralize_key
 from ..core.transfer import weighted_lstsq
@@ -197,7 +197,11 @@ class _PairOperator(AsyncOperatorMixin):
     def remember(self, context, payload, result, reused: bool) -> None:
         state.MATCHES[(payload["source"], payload["target"])] = state.StoredMatch(payload["key"], result)
         d = result.diagnostics
+        if "verdict" not in d:  # once per computed match
+            confidence = map_confidence(result)
+            d["verdict"], d["confident_share"] = confidence.verdict, confidence.confident_share
         _store_report(context, {
+            "verdict": d["verdict"], "confident_share": d["confident_share"],
             "source": payload["source"], "target": payload["target"], "reused": reused,
             "timings": d["timings"], "sizes": d["sizes"], "cache_hits": d["cache_hits"],
             "fmap_orthogonality": d["fmap_orthogonality"],
@@ -232,7 +236,7 @@ class VOLFMAPS_OT_match(_PairOperator, bpy.types.Operator):
                                      "Orientation term 0.01")
         self.report({"INFO"}, f"matched {payload['source']} -> {payload['target']} in "
                               f"{0.0 if reused else d['total_seconds']:.1f} s"
-                              f"{' (cached)' if reused else ''}")
+                              f"{' (cached)' if reused else ''}. {d['verdict']}")
         return {"FINISHED"}
 
 
@@ -410,29 +414,20 @@ class VOLFMAPS_OT_show_correspondence(_PairOperator, bpy.types.Operator):
         lo, hi = xyz.min(axis=0), xyz.max(axis=0)
         rgb = (xyz - lo) / np.maximum(hi - lo, 1e-12)
         set_color_attribute(source.data, PREFIX + "correspondence", rgb)
-        set_color_attribute(target.data, PREFIX + "correspondence", rgb[result.surface_map])
-        set_attribute(target.data, PREFIX + "confidence", self._confidence(result), "POINT")
+        confidence = map_confidence(result)
+        set_color_attribute(target.data, PREFIX + "confidence_colors", confidence.colors())
+        set_color_attribute(target.data, PREFIX + "correspondence", rgb[result.surface_map])  # the active one
+        set_attribute(target.data, PREFIX + "confidence", confidence.score.astype(np.float32), "POINT")
         set_attribute(target.data, PREFIX + "source_vertex", result.surface_map.astype(np.int32), "POINT")
         for area in (context.screen.areas if context.screen else []):
             if area.type == "VIEW_3D":
                 shading = area.spaces.active.shading
                 shading.type = "SOLID"
                 shading.color_type = "VERTEX"
-        self.report({"INFO"}, f"coloured {source.name} and {target.name} ({PREFIX}correspondence)")
+        self.report({"INFO"}, f"coloured {source.name} and {target.name} ({PREFIX}correspondence; "
+                              f"{PREFIX}confidence_colors: green trusted, red stretched or unmatched, blue "
+                              f"mirrored). {confidence.verdict}")
         return {"FINISHED"}
-
-    @staticmethod
-    def _confidence(result) -> np.ndarray:
-        """1 where a target vertex's spectral embedding lies on its match, falling towards 0."""
-        k = result.C.shape[0]
-        def surf(emb, basis):
-            f = basis.functions[:, :k]
-            return f if emb is None else emb.interpolate(f)
-        src = surf(result.source_embedding, result.source_basis) @ result.C.T
-        tgt = surf(result.target_embedding, result.target_basis)
-        d = np.linalg.norm(tgt - src[result.surface_map], axis=1)
-        scale = np.median(np.linalg.norm(tgt, axis=1)) + 1e-300
-        return np.exp(-d / scale).astype(np.float32)
 
 
 class VOLFMAPS_OT_retopologize(_PairOperator, bpy.types.Operator):

@@ -55,6 +55,9 @@ class VIEW3D_PT_volfmaps(bpy.types.Panel):
         if report:
             box = layout.box()
             box.label(text="Last result", icon="TEXT")
+            if report.get("verdict"):
+                good = report["verdict"].startswith("Good")
+                box.label(text=report["verdict"], icon="CHECKMARK" if good else "ERROR")
             for key in ("source", "target"):
                 if key in report:
                     box.label(text=f"{key}: {report[key]}")
