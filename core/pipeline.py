@@ -15,6 +15,7 @@ import time
 from dataclasses import dataclass, field, fields, replace
 
 import numpy as np
+import scipy.sparse as sp
 
 from .basis import Basis, cmh_from_lbo, eigen_basis, orthoprods_from_lbo
 from .descriptors import default_descriptors, wkm
@@ -376,7 +377,20 @@ class MatchResult:
         return self._precise["source"]
 
 
-def surface_domain(surface: TriMesh) -> tuple[TriMesh, SurfaceEmbedding | None]:
+def main_part(domain: TriMesh) -> np.ndarray:
+    """(n_faces,) bool: the faces of ``domain``'s largest connected piece, by area."""
+    from scipy.sparse.csgraph import connected_components
+
+    n = domain.n_vertices
+    e = domain.edges()
+    graph = sp.csr_matrix((np.ones(len(e)), (e[:, 0], e[:, 1])), shape=(n, n))
+    _, label = connected_components(graph, directed=False)
+    face_label = label[domain.faces[:, 0]]
+    area = np.bincount(face_label, weights=domain.face_areas, minlength=label.max() + 1)
+    return face_label == int(np.argmax(area))
+
+
+def surface_domain(surface: TriMesh, main_only: bool = False) -> tuple[TriMesh, SurfaceEmbedding | None]:
     """The surface the surface pipeline computes its basis on, and where the input's vertices lie on it.
 
     Exact duplicate vertices are welded, degenerate faces dropped and inward-wound faces turned outward;
@@ -387,6 +401,9 @@ def surface_domain(surface: TriMesh) -> tuple[TriMesh, SurfaceEmbedding | None]:
     Parameters
     ----------
     surface : TriMesh
+    main_only : bool
+        Keep only the largest connected piece (by area): the body of a character that comes with eyes, teeth
+        or accessories as loose pieces. The other pieces' vertices go to the nearest vertex of the body.
 
     Returns
     -------
@@ -403,6 +420,9 @@ def surface_domain(surface: TriMesh) -> tuple[TriMesh, SurfaceEmbedding | None]:
     if not keep.any():
         raise VolFMapsError("every face of the surface is degenerate (zero area): there is nothing to match")
     domain, kept = TriMesh(welded.vertices, welded.faces[keep]).remove_unreferenced()
+    if main_only:
+        body, body_kept = TriMesh(domain.vertices, domain.faces[main_part(domain)]).remove_unreferenced()
+        domain, kept = body, kept[body_kept]
     if _enclosed_volume(domain) < 0:  # wound inwards: the orientation term needs outward normals
         domain = TriMesh(domain.vertices, domain.faces[:, ::-1])
     if domain.n_vertices == surface.n_vertices and np.array_equal(domain.faces, surface.faces):
@@ -753,6 +773,7 @@ def _match_once(
         raise VolFMapsError("give two surfaces or two tet meshes, not one of each")
 
     # 1. volumes and the surfaces maps are reported on
+    loose_parts = False
     tets: list = [None, None]
     embeddings: list = [None, None]
     if isinstance(source, TetMesh):
@@ -772,12 +793,17 @@ def _match_once(
         domains = tets
     else:  # the surface LBO needs a welded surface without junk; the maps stay on the input vertices
         cleaned = [surface_domain(s) for s in surfaces]
+        if cleaned[0][0].n_components() != cleaned[1][0].n_components():
+            # loose parts (eyes, teeth, accessories): match the main bodies; the pieces follow the nearest body
+            cleaned = [surface_domain(s, main_only=True) for s in surfaces]
+            loose_parts = True
         domains, embeddings = [d for d, _ in cleaned], [e for _, e in cleaned]
     if domains[0].n_components() != domains[1].n_components():
         raise VolFMapsError(
             f"the shapes have different numbers of connected components ({domains[0].n_components()} "
-            f"vs {domains[1].n_components()}); functional maps need matching components: remove "
-            "loose parts or pick a preset that closes them"
+            f"vs {domains[1].n_components()}); functional maps need matching components: match on the "
+            "surfaces (space='surface' matches the largest pieces and carries the rest), remove loose parts, "
+            "or pick a preset that closes them"
         )
     identity_on = domains if isinstance(source, TetMesh) or all(e is None for e in embeddings) else surfaces
     if options.correspondence == "identity" and identity_on[0].n_vertices != identity_on[1].n_vertices:
@@ -903,6 +929,7 @@ def _match_once(
             "n_eigen": n_eigen,
         },
         surface_orientation_reversed=orientation_reversal(surface_map, surfaces[0], surfaces[1]),
+        main_parts_only=loose_parts,
         fmap_orthogonality=fmap_orthogonality(C_lbo),
         fmap_laplacian_commutativity=fmap_laplacian_commutativity(
             C_lbo, lbos[0].evals[:k_lbo], lbos[1].evals[:k_lbo]

@@ -435,9 +435,9 @@ def test_error_paths_report_and_change_nothing(scene, ext):
         o.select_set(o.type == "CAMERA")
     with pytest.raises(RuntimeError, match="Pick a source and a target"):
         bpy.ops.volfmaps.match()
-    # loose parts on one side only: different component counts
+    # loose parts on one side only: the largest pieces are matched, the others follow the nearest body point
     src2 = add_sphere("Two")
-    bpy.ops.mesh.primitive_cube_add(location=(0, 0, 5))
+    bpy.ops.mesh.primitive_cube_add(size=0.5, location=(0, 0, 5))
     cube = bpy.context.active_object
     for o in bpy.data.objects:
         o.select_set(o in (src2, cube))
@@ -445,8 +445,8 @@ def test_error_paths_report_and_change_nothing(scene, ext):
     bpy.ops.object.join()
     s.source, s.target = src2, src
     s.correspondence, s.preset, s.n_eigen, s.k_final = "auto", "draft", 40, 30
-    with pytest.raises(RuntimeError, match="connected components"):
-        bpy.ops.volfmaps.match()
+    assert bpy.ops.volfmaps.match() == {"FINISHED"}
+    assert json.loads(s.last_report)["main_parts_only"] is True
 
 
 def test_ngons_are_triangulated(scene, ext):

@@ -210,6 +210,7 @@ class _PairOperator(AsyncOperatorMixin):
             "inverted_before_untangling": (d.get("untangle") or {}).get("inverted_before"),
             "surface_orientation_reversed": d.get("surface_orientation_reversed"),
             "mirrored_retry": d.get("mirrored_retry"),
+            "main_parts_only": d.get("main_parts_only", False),
         })
 
 
@@ -234,6 +235,9 @@ class VOLFMAPS_OT_match(_PairOperator, bpy.types.Operator):
             self.report({"WARNING"}, f"the map mirrors {reversed_share:.0%} of {payload['target']}'s surface "
                                      "(a left/right flip): add landmarks, or set Initial map 40 and "
                                      "Orientation term 0.01")
+        if d.get("main_parts_only"):
+            self.report({"INFO"}, "the meshes have different numbers of loose pieces: matched their largest pieces; "
+                                  "the other pieces follow the nearest point of the body")
         self.report({"INFO"}, f"matched {payload['source']} -> {payload['target']} in "
                               f"{0.0 if reused else d['total_seconds']:.1f} s"
                               f"{' (cached)' if reused else ''}. {d['verdict']}")
