@@ -647,7 +647,8 @@ def _refine_one_to_one(result: MatchResult, options: MatchOptions, report: Repor
                 "source vertices: too far from one-to-one to refine (a hard or wrong map)")
     elif surfaces[0].n_vertices * surfaces[1].n_vertices > MAX_ASSIGNMENT_CELLS:
         skip = (f"{surfaces[1].n_vertices} x {surfaces[0].n_vertices} vertices is above "
-                f"core.bijective.MAX_ASSIGNMENT_CELLS; lower working_vertices to refine")
+                f"core.bijective.MAX_ASSIGNMENT_CELLS ({8 * surfaces[0].n_vertices * surfaces[1].n_vertices / 1e9:.1f}"
+                " GB of costs); surfaces are matched on smaller proxies when working_vertices is set")
     if skip is not None:
         result.diagnostics["one_to_one"] = {"iterations": 0, "skipped": skip}
         return
@@ -1000,6 +1001,14 @@ def _place_stage(tets: list, surfaces: list, source_surface_map: np.ndarray, vol
                        volume_ratio_max=float(ratio.max()), **placement_stats)
     if volume_map is None:  # each target tet vertex -> the source tet vertex placed nearest to it
         volume_map = volume_map_from_placement(tets[1], transferred)
+        rounds = options.bijective_iterations
+        if options.correspondence != "identity" and (
+                (rounds is None and tets[0].n_vertices == tets[1].n_vertices) or (rounds or 0) > 0):
+            # one target vertex per placed source vertex, in spatial blocks (armadillo03: coverage 84% -> 99%)
+            from .bijective import nearby_assignment
+
+            volume_map = nearby_assignment(tets[1].vertices, transferred.vertices)
+            diagnostics["volume_map"] = "one-to-one with the placed volume (core.bijective.nearby_assignment)"
     return transferred, extrapolated, volume_map, diagnostics
 
 

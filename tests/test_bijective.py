@@ -10,7 +10,7 @@ import pytest
 import core
 from core import MatchOptions, VolFMapsError, match
 from core.basis import eigen_basis
-from core.bijective import assignment_map, bijective_refine, inverse_map
+from core.bijective import assignment_map, bijective_refine, inverse_map, nearby_assignment
 from core.metrics import coverage
 from core.operators import surface_mass
 from core.pointmap import fmap_to_pointmap, pointmap_to_fmap
@@ -105,3 +105,39 @@ def test_match_defaults_refine_one_to_one_and_paper_does_not(blob_pair):
 def test_bad_bijective_iterations_are_rejected(value):
     with pytest.raises(VolFMapsError, match="bijective_iterations"):
         MatchOptions(bijective_iterations=value).validated()
+
+
+def test_nearby_assignment_pairs_two_noisy_copies_one_to_one():
+    """Two jittered copies of one 3D point set, in shuffled order: the blocked assignment recovers more of the
+    pairing than nearest neighbours, which collide, and it uses almost every point."""
+    rng = np.random.default_rng(3)
+    grid = np.stack(np.meshgrid(*[np.arange(14.0)] * 3, indexing="ij"), axis=-1).reshape(-1, 3)  # 2744
+    points = grid + 0.25 * rng.normal(size=grid.shape)
+    perm = rng.permutation(len(grid))
+    queries = grid[perm] + 0.25 * rng.normal(size=grid.shape)
+    p2p = nearby_assignment(queries, points, block_size=400)
+    nearest = np.argmin(((queries[:, None] - points[None]) ** 2).sum(-1), axis=1)
+    assert np.mean(p2p == perm) > np.mean(nearest == perm) + 0.05
+    assert np.mean(p2p == perm) > 0.75  # measured 0.78 (nearest neighbours: 0.68)
+    assert len(np.unique(p2p)) > 0.97 * len(grid) > len(np.unique(nearest))
+
+
+def test_volume_map_of_a_same_connectivity_tet_pair_is_one_to_one():
+    """A bar and its twisted, bent copy (same tets): the default match's volume map, read off the placed volume,
+    covers the source volume, at least as well and as accurately as the nearest placed vertex (armadillo03:
+    coverage 84% -> 99%, measured in docs/matching.md)."""
+    from core.placement import volume_map_from_placement
+    from core.shapes import twisted_bar
+
+    rest, bent = twisted_bar((24, 6, 6), twist=np.pi / 2, bend=np.pi / 3)
+    ids = np.array([0, 150, 300, 450, 649])  # boundary-surface vertices, the same on both
+    r = match(rest, bent, MatchOptions(correspondence="landmarks", landmarks=np.column_stack([ids, ids]),
+                                       n_eigen=60, k_final=40))
+    assert "one-to-one" in r.diagnostics["volume_map"]
+    nearest = volume_map_from_placement(bent, r.transferred_volume)
+    assert coverage(r.volume_map, rest) >= max(0.95, coverage(nearest, rest))
+
+    def error(p2p):
+        return float(np.linalg.norm(rest.vertices[p2p] - rest.vertices, axis=1).mean())
+
+    assert error(r.volume_map) <= error(nearest)
