@@ -151,8 +151,9 @@ class MatchOptions:
         After ZoomOut, this many rounds of a one-to-one point map (a linear assignment) and the functional
         map fitted to it (:mod:`core.bijective`; surface correspondence only, up to
         :data:`core.bijective.MAX_ASSIGNMENT_CELLS`); stops early when a round changes under 0.5% of the
-        map, and gives up when the map does not settle. None (default): 6 when the two surfaces have the
-        same number of vertices (a shared template: a bijection is the truth), else 0; 0 in :meth:`paper`.
+        map, and gives up when the map does not settle. None (default): 6 when the two surfaces share one
+        mesh (:func:`shared_mesh`: same vertices and faces, a fitted template, where a bijection is the truth),
+        else 0; 0 in :meth:`paper`. Tet pairs sharing one mesh also get a one-to-one volume map.
         FAUST 089 -> 090: automatic 0.0203 -> 0.0158 m, 5 landmarks 0.0164 -> 0.0085 m, coverage 87% ->
         100%, about 8 s per round at 6,890 vertices. Between differently meshed shapes a bijection is not
         the truth and it made maps worse (FAUST_r 0.0125 -> 0.0356, TOSCA dog on proxies 0.0245 ->
@@ -619,6 +620,15 @@ def _match_on_proxies(source: TriMesh, target: TriMesh, given: MatchOptions, opt
     return r
 
 
+def shared_mesh(a: TriMesh | TetMesh, b: TriMesh | TetMesh) -> bool:
+    """Whether two meshes share one mesh (same vertex count and the same faces or tets, in order): a template
+    fitted to two shapes, where a one-to-one map is the truth. Equal vertex counts alone are not enough: FAUST_r's
+    remeshed bodies have 5,000 vertices each, and forcing a bijection there made the map worse (0.0125 ->
+    0.0356)."""
+    cells = [m.faces if isinstance(m, TriMesh) else m.tets for m in (a, b)]
+    return a.n_vertices == b.n_vertices and cells[0].shape == cells[1].shape and np.array_equal(*cells)
+
+
 #: The one-to-one refinement runs when ZoomOut's map already uses this share of the vertices. Measured: FAUST
 #: 87%, TOSCA dog 69% and horse 77% (the refinement helps), cat -> lion 33% (it made the map worse, 0.197 ->
 #: 0.249, and each assignment took 36 s).
@@ -632,10 +642,10 @@ def _refine_one_to_one(result: MatchResult, options: MatchOptions, report: Repor
     surfaces = [result.source_surface, result.target_surface]
     iterations = options.bijective_iterations
     if iterations is None:
-        iterations = 6 if surfaces[0].n_vertices == surfaces[1].n_vertices else 0
+        iterations = 6 if shared_mesh(surfaces[0], surfaces[1]) else 0
     skip = None
     if iterations == 0 and options.bijective_iterations is None:
-        skip = "different vertex counts (bijective_iterations=None refines shapes sharing a template only)"
+        skip = "different meshes (bijective_iterations=None refines only shapes that share one mesh: same faces)"
     elif iterations == 0:
         skip = "bijective_iterations=0"
     elif options.correspondence == "identity":
@@ -1003,7 +1013,7 @@ def _place_stage(tets: list, surfaces: list, source_surface_map: np.ndarray, vol
         volume_map = volume_map_from_placement(tets[1], transferred)
         rounds = options.bijective_iterations
         if options.correspondence != "identity" and (
-                (rounds is None and tets[0].n_vertices == tets[1].n_vertices) or (rounds or 0) > 0):
+                (rounds is None and shared_mesh(tets[0], tets[1])) or (rounds or 0) > 0):
             # one target vertex per placed source vertex, in spatial blocks (armadillo03: coverage 84% -> 99%)
             from .bijective import nearby_assignment
 

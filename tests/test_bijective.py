@@ -94,11 +94,15 @@ def test_match_defaults_refine_one_to_one_and_paper_does_not(blob_pair):
     np.testing.assert_array_equal(refined.source_surface_map[refined.surface_map], truth)
     again = match(source, target, MatchOptions(bijective_iterations=3, **opts))
     np.testing.assert_array_equal(again.surface_map, refined.surface_map)
-    # by default: refined when the vertex counts agree (a shared template), not between different meshings
+    # by default: refined when the shapes share one mesh (a fitted template), not between different meshings
     assert match(source, target, MatchOptions(**opts)).diagnostics["one_to_one"]["iterations"] >= 1
     finer = core.shapes.subdivide(target, 1)
     skipped = match(source, finer, MatchOptions(**opts)).diagnostics["one_to_one"]
-    assert skipped["iterations"] == 0 and "vertex counts" in skipped["skipped"]
+    assert skipped["iterations"] == 0 and "different meshes" in skipped["skipped"]
+    # equal vertex counts with other faces (a remeshing, as FAUST_r) are not one mesh
+    from core.pipeline import shared_mesh
+
+    assert shared_mesh(source, target) and not shared_mesh(source, core.TriMesh(target.vertices, target.faces[::-1]))
 
 
 @pytest.mark.parametrize("value", [-1, "3", 2.5, True])

@@ -103,7 +103,7 @@ def _parser() -> argparse.ArgumentParser:
                             "map back to every vertex (default 8000; 0: full resolution)")
         m.add_argument("--one-to-one", type=int, default=-1,
                        help="rounds that make the map one-to-one and refine it (default -1: 6 when both meshes "
-                            "have the same vertex count, else off; 0: off, as in the paper)")
+                            "share one mesh (same vertices and faces), else off; 0: off, as in the paper)")
         m.add_argument("--zoomout", choices=["full", "fast"], default="full",
                        help="full-resolution ZoomOut or fast ZoomOut on samples (default: full)")
         if name == "transfer":
