@@ -86,6 +86,9 @@ def assignment_map(
     queries, points = _embeddings(C_12, phi1, phi2, features1, features2)
     cost = cdist(queries, points, "sqeuclidean")
     p2p = np.empty(n2, dtype=np.int64)
+    if n2 == n1:  # reduced costs, same optimum: SciPy's solver is 15% faster on them (FAUST: 6.5 -> 5.5 s)
+        cost -= cost.min(axis=1, keepdims=True)
+        cost -= cost.min(axis=0, keepdims=True)
     if n2 <= n1:
         rows, cols = linear_sum_assignment(cost)
         p2p[rows] = cols
