@@ -33,7 +33,7 @@ from scipy.optimize import linear_sum_assignment
 from scipy.spatial.distance import cdist
 
 from .errors import VolFMapsError
-from .pointmap import nearest_neighbors
+from .pointmap import nearest_neighbors, spectral_embeddings
 from .progress import CancelFlag, ProgressCallback, Reporter
 
 __all__ = ["MAX_ASSIGNMENT_CELLS", "assignment_map", "bijective_refine", "inverse_map", "nearby_assignment"]
@@ -41,14 +41,6 @@ __all__ = ["MAX_ASSIGNMENT_CELLS", "assignment_map", "bijective_refine", "invers
 #: Largest ``n_target * n_source`` the refinement assigns (costs of 8 bytes each: 1.3 GB at the limit;
 #: two 12,000-vertex shapes). The default working resolution (8,000) keeps below it.
 MAX_ASSIGNMENT_CELLS = 160_000_000
-
-
-def _embeddings(C_12, phi1, phi2, features1, features2) -> tuple[np.ndarray, np.ndarray]:
-    k2, k1 = C_12.shape
-    queries, points = phi2[:, :k2], phi1[:, :k1] @ C_12.T
-    if features1 is not None and features2 is not None:
-        queries, points = np.hstack([queries, features2]), np.hstack([points, features1])
-    return queries, points
 
 
 def assignment_map(
@@ -83,7 +75,7 @@ def assignment_map(
             f"a one-to-one assignment of {n2} x {n1} vertices needs {8 * n1 * n2 / 1e9:.1f} GB: lower "
             "working_vertices, or set bijective_iterations=0"
         )
-    queries, points = _embeddings(C_12, phi1, phi2, features1, features2)
+    queries, points = spectral_embeddings(C_12, phi1, phi2, features1, features2)
     cost = cdist(queries, points, "sqeuclidean")
     p2p = np.empty(n2, dtype=np.int64)
     if n2 == n1:  # reduced costs, same optimum: SciPy's solver is 15% faster on them (FAUST: 6.5 -> 5.5 s)
@@ -172,7 +164,7 @@ def bijective_refine(
         raise VolFMapsError("bijective_refine needs at least 1 iteration")
     sqrt_w = np.sqrt(np.maximum(np.asarray(weights2, dtype=np.float64), 0.0))[:, None]
     k2, k1 = C_12.shape
-    queries, points = _embeddings(C_12, phi1, phi2, features1, features2)
+    queries, points = spectral_embeddings(C_12, phi1, phi2, features1, features2)
     previous = nearest_neighbors(queries, points)
     C = np.array(C_12, dtype=np.float64)
     changed: list[float] = []

@@ -113,10 +113,7 @@ def map_confidence(result) -> MapConfidence:
                        target.faces, n) > 0.5
     stretch = _smooth(_face_to_vertex(face_stretch, target.faces, areas, n), target.faces, n)
 
-    k2, k1 = result.C.shape
-    phi = [b.functions[:, :k] for b, k in ((result.source_basis, k1), (result.target_basis, k2))]
-    phi = [f if e is None else e.interpolate(f) for f, e in zip(phi, (result.source_embedding,
-                                                                      result.target_embedding))]
+    phi = result._surface_functions()
     mapped = phi[0] @ result.C.T
     residual = np.linalg.norm(phi[1] - mapped[p2p], axis=1)
     residual = residual / (np.median(np.linalg.norm(phi[1], axis=1)) + 1e-300)

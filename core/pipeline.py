@@ -665,8 +665,7 @@ def _refine_one_to_one(result: MatchResult, options: MatchOptions, report: Repor
     start = time.perf_counter()
     k2, k1 = result.C.shape
     embeddings = [result.source_embedding, result.target_embedding]
-    phi = [b.functions[:, :k] for b, k in ((result.source_basis, k1), (result.target_basis, k2))]
-    phi = [p if e is None else e.interpolate(p) for p, e in zip(phi, embeddings)]
+    phi = result._surface_functions()
     feats = _landmark_features(list(result.lbo_bases), embeddings, options.landmarks, options.landmark_weight)
     feats = [f if f is None or e is None else e.interpolate(f) for f, e in zip(feats, embeddings)]
     weights = np.asarray(surface_mass(surfaces[1].vertices, surfaces[1].faces).diagonal())

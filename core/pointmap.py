@@ -18,6 +18,7 @@ __all__ = [
     "nearest_neighbors",
     "pointmap_to_fmap",
     "fmap_to_pointmap",
+    "spectral_embeddings",
     "pullback_matrix",
     "farthest_point_sampling",
     "sample_cell_masses",
@@ -133,11 +134,30 @@ def fmap_to_pointmap(
     (n2,) int ndarray
         Indices into the rows of ``phi1``.
     """
+    queries, points = spectral_embeddings(C_12, phi1, phi2, features1, features2)
+    return nearest_neighbors(queries, points, report=report)
+
+
+def spectral_embeddings(
+    C_12: np.ndarray,
+    phi1: np.ndarray,
+    phi2: np.ndarray,
+    features1: np.ndarray | None = None,
+    features2: np.ndarray | None = None,
+) -> tuple[np.ndarray, np.ndarray]:
+    """The two point sets a point map of ``C_12`` pairs: ``Phi2`` rows (queries) and ``Phi1 C^T`` rows.
+
+    Returns
+    -------
+    queries : (n2, k2 [+ d]) float ndarray
+    points : (n1, k2 [+ d]) float ndarray
+        With the corresponding ``features`` appended when both are given.
+    """
     k2, k1 = C_12.shape
     queries, points = phi2[:, :k2], phi1[:, :k1] @ C_12.T
     if features1 is not None and features2 is not None:
         queries, points = np.hstack([queries, features2]), np.hstack([points, features1])
-    return nearest_neighbors(queries, points, report=report)
+    return queries, points
 
 
 def farthest_point_sampling(
