@@ -54,7 +54,8 @@ def test_register_unregister_and_core_inside_blender(ext):
     assert sys.modules[f"{ext.__name__}.core"].__file__.startswith(str(ROOT))
     assert hasattr(bpy.types.Scene, "volfmaps")
     for op in ("tetrahedralize", "match", "transfer_volume", "transfer_attributes",
-               "show_correspondence", "retopologize", "transfer_objects", "transfer_rig"):
+               "show_correspondence", "retopologize", "transfer_objects", "transfer_rig", "place_landmarks",
+               "clear_landmarks"):
         assert hasattr(bpy.ops.volfmaps, op)
     # the research options live in a subpanel, closed by default
     advanced = bpy.types.VIEW3D_PT_volfmaps_advanced

@@ -1,8 +1,9 @@
 """The Blender side of VolFMaps: the only package that imports bpy.
 
 Split as MolecularNodes does: ``properties`` (scene settings), ``operators`` (the ``volfmaps.*``
-operators), ``panels`` (the sidebar tab), ``cli`` (the headless command), ``bridge`` (bpy <-> core
-arrays), ``jobs`` (worker thread + modal progress), ``state`` (session caches).
+operators), ``landmark_tool`` (the click-to-place viewport tool), ``landmarks`` (landmark pairs on the
+objects), ``panels`` (the sidebar tab), ``cli`` (the headless command), ``bridge`` (bpy <-> core arrays),
+``jobs`` (worker thread + modal progress), ``state`` (session caches).
 """
 
 from __future__ import annotations
@@ -34,10 +35,11 @@ def register() -> None:
         return
     import bpy
 
-    from . import cli, operators, panels, properties
+    from . import cli, landmark_tool, operators, panels, properties
 
     properties.register()
     operators.register()
+    landmark_tool.register()
     panels.register()
     _cli_handle = None
     if hasattr(bpy.utils, "register_cli_command"):
@@ -55,12 +57,13 @@ def unregister() -> None:
         return
     import bpy
 
-    from . import operators, panels, properties, state
+    from . import landmark_tool, operators, panels, properties, state
 
     if _cli_handle is not None:
         bpy.utils.unregister_cli_command(_cli_handle)
         _cli_handle = None
     panels.unregister()
+    landmark_tool.unregister()
     operators.unregister()
     properties.unregister()
     state.clear()

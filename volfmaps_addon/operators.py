@@ -16,7 +16,6 @@ from ..core.transfer import weighted_lstsq
 from . import state
 from .bridge import (
     PREFIX,
-    BlenderInputError,
     check_mesh_object,
     mesh_vertices,
     new_point_cloud,
@@ -26,6 +25,7 @@ from .bridge import (
     tetmesh_to_object,
 )
 from .jobs import AsyncOperatorMixin
+from .landmarks import landmark_pairs
 
 # --------------------------------------------------------------------------------------------
 # inputs
@@ -59,28 +59,6 @@ def pair_problem(context) -> str | None:
         if obj.type != "MESH":
             return f"The {role} '{obj.name}' is not a mesh"
     return None
-
-
-def landmark_pairs(source, target, prefix: str) -> np.ndarray:
-    """(m, 2) int: for vertex groups named ``prefix*`` on both meshes, their first vertices."""
-    def first_vertices(obj):
-        names = {g.index: g.name for g in obj.vertex_groups if g.name.startswith(prefix)}
-        found: dict[str, int] = {}
-        for v in obj.data.vertices:  # landmark groups are tiny; this runs once per match
-            for g in v.groups:
-                name = names.get(g.group)
-                if name is not None and g.weight > 0 and name not in found:
-                    found[name] = v.index
-        return found
-
-    a, b = first_vertices(source), first_vertices(target)
-    common = sorted(set(a) & set(b))
-    if not common:
-        raise BlenderInputError(
-            f"no landmark pairs: add vertex groups named '{prefix}...' with the same names on both "
-            "meshes, one vertex each"
-        )
-    return np.array([[a[n], b[n]] for n in common], dtype=np.int64)
 
 
 def _store_report(context, payload: dict) -> None:

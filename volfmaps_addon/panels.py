@@ -5,6 +5,7 @@ from __future__ import annotations
 import bpy
 
 from ..core.metrics import MIRRORED_SHARE
+from .landmarks import count_pairs
 from .operators import resolve_pair
 
 
@@ -34,6 +35,12 @@ class VIEW3D_PT_volfmaps(bpy.types.Panel):
         box.label(text="Match", icon="SETTINGS")
         box.prop(settings, "preset", text="Quality")
         box.prop(settings, "correspondence")
+        clicked, grouped = count_pairs(source, target, settings.landmark_prefix)
+        text = f"Landmarks: {clicked} clicked" + (f" + {grouped} from groups" if grouped else "")
+        box.label(text=text, icon="EMPTY_SINGLE_ARROW")
+        row = box.row(align=True)
+        row.operator("volfmaps.place_landmarks", icon="RESTRICT_SELECT_OFF", text="Place")
+        row.operator("volfmaps.clear_landmarks", icon="X", text="Clear")
         if settings.correspondence == "landmarks":
             box.prop(settings, "landmark_prefix")
 
