@@ -58,8 +58,8 @@ def _rotations(covariance: np.ndarray) -> np.ndarray:
 def wrap(
     result,
     *,
-    iterations: int = 12,
-    pull: float = 1.0,
+    iterations: int = 60,
+    pull: float = 3.0,
     progress: ProgressCallback | None = None,
     cancel: CancelFlag = None,
 ) -> TriMesh:

@@ -31,8 +31,8 @@ def test_wrap_on_faust_removes_most_collapses_and_flips():
     """FAUST 089 -> 090 with 5 landmarks. With nearest-neighbour maps, snapping to the matched vertices (the old
     Retopologize) flipped 29% of the faces and collapsed vertices onto each other. The default map is now
     one-to-one (FAUST shares a template): snapped, no two vertices meet and 7.1% of the faces flip; after wrap
-    the error is 0.0085 m and 1.4% of the faces flip (5.9% before the one-to-one map), every vertex on the
-    surface. The issue's 0.5% flip bar is not met yet (docs/matching.md)."""
+    the error is 0.0082 m and 0.57% of the faces flip (1.4% with the old 12 steps), every vertex on the
+    surface, the closest pair 3.9e-5 of the diagonal apart. The issue's bar is 0.5% (docs/matching.md)."""
     folder = data_file("surface/faust/tr_reg_089.off").parent
     src, tgt = read_mesh(folder / "tr_reg_089.off"), read_mesh(folder / "tr_reg_090.off")
     lm = farthest_point_sampling(tgt.vertices, 5)
@@ -43,8 +43,8 @@ def test_wrap_on_faust_removes_most_collapses_and_flips():
     before, after = (wrap_quality(m, tgt, _normals(tgt)) for m in (snapped, wrapped))
     assert r.diagnostics["one_to_one"]["iterations"] >= 1
     assert before["min_vertex_distance"] > 0.0 and before["flipped_faces"] > 0.03
-    assert after["max_surface_distance"] < 1e-3 and after["min_vertex_distance"] > 0.0
-    assert after["flipped_faces"] < 0.03
+    assert after["max_surface_distance"] < 1e-3 and after["min_vertex_distance"] > 1e-5
+    assert after["flipped_faces"] < 0.008
     error = np.linalg.norm(wrapped.vertices - tgt.vertices, axis=1).mean()
     assert error < 0.0100
 
