@@ -543,3 +543,21 @@ def test_headless_command_on_faust(scene, ext, tmp_path):
     assert code == 0
     report = json.loads(rep.read_text())
     assert report["sizes"]["target_surface_vertices"] == 6890
+
+
+def test_rig_retargets_between_characters_of_different_proportions(scene, ext):
+    """``make demo``'s rig scene: Skin-modifier characters with different meshes and proportions, 15 bones, five
+    landmark groups. Measured (two runs): bone ends 1.5-1.6% of the target's height from its true skeleton on
+    average, 2.9-3.4% at most; weights sum to 1 everywhere."""
+    import sys
+
+    sys.path.insert(0, str(ROOT / "tools"))
+    import demo_rig
+
+    report, (source, target) = demo_rig.run()
+    assert report["source_vertices"] != report["target_vertices"]
+    assert report["bone_end_error_mean_relative_to_height"] < 0.025
+    assert report["bone_end_error_max_relative_to_height"] < 0.05
+    assert report["weights_sum_to_one"] >= 0.99
+    rig = bpy.data.objects[f"{source.name}_rig_on_{target.name}"]
+    assert [b.name for b in rig.data.bones] == list(demo_rig.BONES)

@@ -3,7 +3,9 @@
 Builds a subdivided, voxel-remeshed Suzanne and a twisted + bent copy of it (same connectivity, so
 the true correspondence is known), pairs five landmark vertex groups, then runs
 ``volfmaps.match``, ``transfer_volume``, ``show_correspondence``, ``transfer_attributes`` and
-``retopologize`` and writes out/demo.blend, out/report.json and out/demo.png (Cycles, CPU).
+``retopologize`` and writes out/demo.blend, out/report.json and out/demo.png (Cycles, CPU). Then the rig
+scene (``tools/demo_rig.py``): a rig and its weights retargeted between two characters of different
+proportions, one pose on both -> out/rig_demo.blend, out/rig_report.json, out/rig_demo.png.
 
 Run with a Python that has the bpy wheel: ``python tools/demo_blender.py [--out DIR] [--samples N]``.
 """
@@ -21,6 +23,7 @@ from extension_loader import ROOT, load_extension  # sets BLENDER_USER_RESOURCES
 
 # isort: split
 import bpy
+import demo_rig
 
 
 def apply_all_modifiers(obj) -> None:
@@ -83,12 +86,14 @@ def colour_material(name: str, attribute: str):
     return mat
 
 
-def render(path: Path, samples: int, objects: list) -> None:
+def render(path: Path, samples: int, objects: list, centre=(4.5, 0.3), ortho_scale: float = 12.5,
+           resolution=(1280, 420)) -> None:
+    """Cycles (CPU) picture of ``objects`` through an orthographic front camera at ``centre`` (x, z)."""
     scene = bpy.context.scene
     scene.render.engine = "CYCLES"
     scene.cycles.device = "CPU"
     scene.cycles.samples = samples
-    scene.render.resolution_x, scene.render.resolution_y = 1280, 420
+    scene.render.resolution_x, scene.render.resolution_y = resolution
     scene.render.film_transparent = False
     world = bpy.data.worlds.new("demo")
     world.use_nodes = True
@@ -96,9 +101,9 @@ def render(path: Path, samples: int, objects: list) -> None:
     scene.world = world
     cam_data = bpy.data.cameras.new("camera")
     cam_data.type = "ORTHO"
-    cam_data.ortho_scale = 12.5
+    cam_data.ortho_scale = ortho_scale
     cam = bpy.data.objects.new("camera", cam_data)
-    cam.location = (4.5, -12.0, 0.3)
+    cam.location = (centre[0], -12.0, centre[1])
     cam.rotation_euler = (np.radians(90), 0.0, 0.0)
     scene.collection.objects.link(cam)
     scene.camera = cam
@@ -110,6 +115,21 @@ def render(path: Path, samples: int, objects: list) -> None:
         obj.hide_render = obj not in visible
     scene.render.filepath = str(path)
     bpy.ops.render.render(write_still=True)
+
+
+def retarget_rig(out: Path, samples: int) -> None:
+    """The second scene: a rig and its weights carried from one character to another, one pose on both."""
+    start = time.perf_counter()
+    bpy.ops.wm.read_homefile(use_empty=True)
+    report, objects = demo_rig.run()
+    for obj in objects:
+        obj.data.materials.append(colour_material(f"{obj.name}_weights", "bone_weights"))
+    report["total_seconds"] = round(time.perf_counter() - start, 1)
+    bpy.ops.wm.save_as_mainfile(filepath=str((out / "rig_demo.blend").resolve()))
+    (out / "rig_report.json").write_text(json.dumps(report, indent=2, default=float))
+    render(out / "rig_demo.png", samples, objects, centre=(1.3, 1.4), ortho_scale=5.2, resolution=(1000, 800))
+    print(json.dumps(report, indent=2))
+    print(f"wrote {out / 'rig_demo.blend'}, {out / 'rig_report.json'}, {out / 'rig_demo.png'}")
 
 
 def main() -> None:
@@ -167,6 +187,7 @@ def main() -> None:
     print(json.dumps({k: report[k] for k in ("mean_error_relative_to_size", "operator_seconds",
                                              "total_seconds")}, indent=2))
     print(f"wrote {out / 'demo.blend'}, {out / 'report.json'}, {out / 'demo.png'}")
+    retarget_rig(out, args.samples)
     ext.unregister()
 
 
