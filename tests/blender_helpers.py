@@ -13,3 +13,4 @@ from extension_loader import load_extension as _load  # noqa: E402
 def load_extension():
     """The repository as the package ``bl_ext_test.volfmaps`` (imported once)."""
     return _load("bl_ext_test")
+

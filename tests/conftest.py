@@ -29,3 +29,14 @@ def cactus():
     return read_mesh(data_file("volumetric/cactus/cactusA.mesh")), read_mesh(
         data_file("volumetric/cactus/cactusB.mesh")
     )
+
+
+@pytest.fixture(scope="module")
+def ext():
+    """The extension loaded into the bpy wheel as Blender loads it, registered for one test module."""
+    from blender_helpers import load_extension
+
+    module = load_extension()
+    module.register()
+    yield module
+    module.unregister()

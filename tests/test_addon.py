@@ -4,18 +4,9 @@ import json
 
 import numpy as np
 import pytest
-from blender_helpers import load_extension
 from conftest import ROOT, data_file
 
 bpy = pytest.importorskip("bpy")
-
-
-@pytest.fixture(scope="module")
-def ext():
-    module = load_extension()
-    module.register()
-    yield module
-    module.unregister()
 
 
 @pytest.fixture()

@@ -5,17 +5,8 @@ from types import SimpleNamespace
 
 import numpy as np
 import pytest
-from blender_helpers import load_extension
 
 bpy = pytest.importorskip("bpy")
-
-
-@pytest.fixture(scope="module")
-def ext():
-    module = load_extension()
-    module.register()
-    yield module
-    module.unregister()
 
 
 def _module(ext, name):

@@ -11,7 +11,6 @@ from types import SimpleNamespace
 
 import numpy as np
 import pytest
-from blender_helpers import load_extension
 
 bpy = pytest.importorskip("bpy")
 
@@ -56,14 +55,6 @@ class Context:
 
     def __getattr__(self, name):
         return getattr(bpy.context, name)
-
-
-@pytest.fixture(scope="module")
-def ext():
-    module = load_extension()
-    module.register()
-    yield module
-    module.unregister()
 
 
 @pytest.fixture()

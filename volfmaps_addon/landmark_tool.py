@@ -13,7 +13,7 @@ import bpy
 import numpy as np
 
 from .landmarks import SurfacePicker, store_landmarks, stored_landmarks
-from .operators import pair_problem, resolve_pair
+from .operators import poll_pair, resolve_pair
 
 ROLES = ("source", "target")
 COLOURS = {"source": (1.0, 0.55, 0.1, 1.0), "target": (0.2, 0.6, 1.0, 1.0),
@@ -169,13 +169,7 @@ class VOLFMAPS_OT_place_landmarks(bpy.types.Operator):
 
     ray_from_event = staticmethod(_ray_from_event)
 
-    @classmethod
-    def poll(cls, context):
-        problem = pair_problem(context)
-        if problem:
-            cls.poll_message_set(problem)
-            return False
-        return True
+    poll = classmethod(poll_pair)
 
     def execute(self, context):
         self.report({"ERROR"}, "Place Landmarks is interactive: run it from the VolFMaps panel in a 3D viewport. "

@@ -134,14 +134,17 @@ class VOLFMAPS_OT_tetrahedralize(AsyncOperatorMixin, bpy.types.Operator):
 # match and the operators that use it
 
 
+def poll_pair(cls, context) -> bool:
+    """``poll`` of the operators that need a source and a target: False, with the reason shown, when not ready."""
+    problem = pair_problem(context)
+    if problem:
+        cls.poll_message_set(problem)
+        return False
+    return True
+
+
 class _PairOperator(AsyncOperatorMixin):
-    @classmethod
-    def poll(cls, context):
-        problem = pair_problem(context)
-        if problem:
-            cls.poll_message_set(problem)
-            return False
-        return True
+    poll = classmethod(poll_pair)
 
     def prepare(self, context):
         source, target = resolve_pair(context)
