@@ -55,9 +55,12 @@ class VolFMapsSettings(bpy.types.PropertyGroup):
     basis: EnumProperty(
         name="Basis",
         items=[
-            ("lbo", "LBO", "Laplace-Beltrami eigenfunctions of the volume"),
-            ("cmh", "CMH", "Eigenfunctions plus the coordinate functions: robust to topology noise"),
-            ("orthoprods", "Orthoprods", "40 eigenfunctions and their products"),
+            ("lbo", "LBO", "Laplace-Beltrami eigenfunctions (default): FAUST with 5 landmarks 0.0136 / sqrt(area) "
+                           "on the surface, against 0.0146 for CMH and 0.017 for Orthoprods"),
+            ("cmh", "CMH", "Eigenfunctions plus the coordinate functions: robust to topology noise; the best volume "
+                           "basis on FAUST_r (0.020 against LBO's 0.024)"),
+            ("orthoprods", "Orthoprods", "40 eigenfunctions and their products (820 functions): needs meshes of "
+                                         "over 820 vertices"),
         ],
         default="lbo",
         description="Function basis the correspondence is refined in",
@@ -83,8 +86,9 @@ class VolFMapsSettings(bpy.types.PropertyGroup):
     )
     zoomout: EnumProperty(
         name="Refinement",
-        items=[("full", "ZoomOut", "Full-resolution ZoomOut"),
-               ("fast", "Fast ZoomOut", "ZoomOut on samples, one full-resolution step at the end")],
+        items=[("full", "ZoomOut", "Full-resolution ZoomOut (default)"),
+               ("fast", "Fast ZoomOut", "ZoomOut on 5000 samples, one full-resolution step at the end: 6.7x "
+                                        "faster at 55k vertices with 2% more error; 1.5x at 7k vertices")],
         default="full",
         description="Spectral refinement of the functional map",
     )
