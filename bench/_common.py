@@ -44,15 +44,16 @@ def isolated(fn, *args, timeout: float = 1800.0) -> dict:
 
 def write_results(name: str, rows: list[dict] | dict, meta: dict | None = None) -> Path:
     """Write result rows (or a dict of tables) and machine information to bench/results/NAME.json."""
+    import importlib.util
+
     import numpy
-    import scipy
 
     RESULTS.mkdir(parents=True, exist_ok=True)
     path = RESULTS / f"{name}.json"
     info = {
         "python": platform.python_version(),
         "numpy": numpy.__version__,
-        "scipy": scipy.__version__,
+        "scipy": __import__("scipy").__version__ if importlib.util.find_spec("scipy") else None,
         "machine": platform.machine(),
         "cpus": mp.cpu_count(),
         **(meta or {}),

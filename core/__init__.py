@@ -21,6 +21,7 @@ from .confidence import MapConfidence, map_confidence
 from .eigen import EigenResult, eigensolve
 from .errors import (
     Cancelled,
+    ChildProcessFailed,
     MeshError,
     MeshFormatError,
     SolverError,
@@ -45,6 +46,7 @@ __all__ = [
     "Basis",
     "Boundary",
     "Cancelled",
+    "ChildProcessFailed",
     "DiskCache",
     "EigenResult",
     "FmapEnergyWeights",

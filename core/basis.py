@@ -14,7 +14,7 @@ import numpy as np
 import scipy.linalg as la
 import scipy.sparse as sp
 
-from .eigen import EigenResult, eigensolve
+from .eigen import EigenResult, eigensolve, eigensolve_in_child
 from .errors import VolFMapsError
 from .mesh import TetMesh, TriMesh
 from .operators import MassKind, laplacian
@@ -123,6 +123,7 @@ def eigen_basis(
     *,
     mass: MassKind = "lumped",
     method: str = "auto",
+    child_process: bool = False,
     progress: ProgressCallback | None = None,
     cancel: CancelFlag = None,
 ) -> Basis:
@@ -137,6 +138,8 @@ def eigen_basis(
         Mass matrix of the generalised problem (lumped by default, as in the paper).
     method : str
         Eigen-solver, see :func:`core.eigen.eigensolve`.
+    child_process : bool
+        Solve in a child process (:func:`core.eigen.eigensolve_in_child`): crash-safe and cancellable at once.
     progress, cancel
         See :mod:`core.progress`.
 
@@ -146,7 +149,8 @@ def eigen_basis(
         ``kind="lbo"``; ``evals`` ascending, the first one(s) 0 (one per connected component).
     """
     S, A = laplacian(mesh, mass=mass)
-    res: EigenResult = eigensolve(S, A, k, method=method, progress=progress, cancel=cancel)
+    solve = eigensolve_in_child if child_process else eigensolve
+    res: EigenResult = solve(S, A, k, method=method, progress=progress, cancel=cancel)
     return Basis(res.evecs, res.evals, A, S, "lbo", None, {"method": res.method, **res.info})
 
 

@@ -33,7 +33,8 @@ from scipy.sparse.csgraph import connected_components
 from .errors import SolverError
 from .progress import CancelFlag, ProgressCallback, Reporter
 
-__all__ = ["eigensolve", "EigenResult", "component_labels", "blas_threads", "canonicalize", "eigen_clusters"]
+__all__ = ["eigensolve", "eigensolve_in_child", "EigenResult", "component_labels", "blas_threads", "canonicalize",
+           "eigen_clusters"]
 
 DENSE_LIMIT = 2000
 
@@ -356,3 +357,50 @@ def _arpack_shift_invert(
     info = {"solves": calls[0], "fill": int(lu.L.nnz + lu.U.nnz)}
     order = np.argsort(evals)
     return evals[order], mass.normalize(evecs[:, order]), info
+
+
+def _jsonable(value):
+    if isinstance(value, dict):
+        return {str(k): _jsonable(v) for k, v in value.items()}
+    if isinstance(value, (list, tuple)):
+        return [_jsonable(v) for v in value]
+    if isinstance(value, np.ndarray):
+        return value.tolist()
+    if isinstance(value, np.generic):
+        return value.item()
+    return value if isinstance(value, (str, int, float, bool, type(None))) else str(value)
+
+
+def _eigensolve_arrays(S_data, S_indices, S_indptr, A_data, A_indices, A_indptr, n: int, k: int,
+                       method: str) -> tuple[dict, dict]:
+    """:func:`eigensolve` on CSR parts, for :func:`eigensolve_in_child`'s child process."""
+    S = sp.csr_matrix((S_data, S_indices, S_indptr), shape=(n, n))
+    A = sp.csr_matrix((A_data, A_indices, A_indptr), shape=(n, n))
+    res = eigensolve(S, A, k, method=method)
+    return {"evals": res.evals, "evecs": res.evecs}, {"method": res.method, "info": _jsonable(res.info)}
+
+
+def eigensolve_in_child(
+    S: sp.spmatrix,
+    A: sp.spmatrix,
+    k: int,
+    *,
+    method: str = "auto",
+    progress: ProgressCallback | None = None,
+    cancel: CancelFlag = None,
+) -> EigenResult:
+    """:func:`eigensolve` in a child process (:mod:`core.child_process`): a crash in ARPACK or SuperLU becomes
+    a :class:`core.ChildProcessFailed`, a cancel ends the child within 0.1 s, and two solves can
+    run at the same time on two cores (each Lanczos solve uses one BLAS thread). The same numbers as in
+    process; about 0.5 s more for starting the child."""
+    from .child_process import call_in_child
+
+    report = Reporter(progress, cancel)
+    S, A = sp.csr_matrix(S, dtype=np.float64), sp.csr_matrix(A, dtype=np.float64)
+    report(0.0, "eigenbasis (child process)")
+    arrays = {"S_data": S.data, "S_indices": S.indices, "S_indptr": S.indptr,
+              "A_data": A.data, "A_indices": A.indices, "A_indptr": A.indptr}
+    out, info = call_in_child("eigen", "_eigensolve_arrays", arrays, {"n": S.shape[0], "k": int(k), "method": method},
+                              report, "the eigenbasis")
+    report(1.0, "eigenbasis done")
+    return EigenResult(out["evals"], out["evecs"], info["method"], {**info["info"], "child_process": True})

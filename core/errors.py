@@ -35,5 +35,9 @@ class SolverError(VolFMapsError, RuntimeError):
     """A numerical solver (eigen-solver, factorisation) failed or did not converge."""
 
 
+class ChildProcessFailed(VolFMapsError, RuntimeError):
+    """A child process running native code crashed, failed or ran out of time (:mod:`core.child_process`)."""
+
+
 class Cancelled(VolFMapsError):
     """The caller asked for the computation to stop; nothing was written."""

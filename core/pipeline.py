@@ -158,6 +158,11 @@ class MatchOptions:
         100%, about 8 s per round at 6,890 vertices. Between differently meshed shapes a bijection is not
         the truth and it made maps worse (FAUST_r 0.0125 -> 0.0356, TOSCA dog on proxies 0.0245 ->
         0.0501; ``docs/matching.md``).
+    child_processes : bool
+        Solve the eigenbases in child processes of the same Python, both shapes at once (default True):
+        a crash in the native solvers becomes a :class:`core.ChildProcessFailed` instead of
+        ending the process (in Blender, the artist's session), a cancel ends them within 0.1 s, and the two
+        solves use both cores. False solves them here, one after the other. fTetWild always runs in a child.
     """
 
     correspondence: str = "auto"
@@ -187,6 +192,7 @@ class MatchOptions:
     retry_mirrored: bool = True
     working_vertices: int | None = 8000
     bijective_iterations: int | None = None
+    child_processes: bool = True
 
     @classmethod
     def paper(cls, **changes) -> MatchOptions:
@@ -249,7 +255,7 @@ class MatchOptions:
         wv = self.working_vertices
         if wv is not None and (isinstance(wv, bool) or not isinstance(wv, (int, np.integer)) or wv < 100):
             raise VolFMapsError(f"options.working_vertices must be None or an integer >= 100, got {wv!r}")
-        for name in ("transfer_volume", "untangle", "retry_mirrored", "multi_start"):
+        for name in ("transfer_volume", "untangle", "retry_mirrored", "multi_start", "child_processes"):
             if not isinstance(getattr(self, name), (bool, np.bool_)):
                 raise VolFMapsError(f"options.{name} must be True or False, got {getattr(self, name)!r}")
         lw = self.landmark_weight
@@ -834,12 +840,7 @@ def _match_once(
     n_eigen = min(options.n_eigen, min(d.n_vertices for d in domains) - 1)
     if options.k_final > n_eigen and options.basis == "lbo":
         raise VolFMapsError(f"the meshes are too small for k_final={options.k_final} (max {n_eigen})")
-    lbos = []
-    for i, d in enumerate(domains):
-        sub = report.sub(0.3 + 0.2 * i, 0.5 + 0.2 * i)
-        lbos.append(_cached(cache, ("eigenbasis", mesh_digest(d), n_eigen, options.mass), hits,
-                            lambda d=d, sub=sub: eigen_basis(d, n_eigen, mass=options.mass, progress=sub),
-                            report.check))
+    lbos = _eigenbases(domains, n_eigen, options, report, cache, hits)
     lap("eigenbasis")
     bases = [_zoom_basis(b, d.vertices, options) for b, d in zip(lbos, domains)]
     k_final = min(options.k_final, bases[0].size, bases[1].size)
@@ -1074,6 +1075,23 @@ class _BackgroundTetrahedralization:
     def stop(self) -> None:
         self._stop.set()
         self._thread.join()
+
+
+def _eigenbases(domains: list, n_eigen: int, options: MatchOptions, report: Reporter, cache, hits: list) -> list:
+    """Both shapes' LBO bases; with ``options.child_processes`` each in a child process, both at once."""
+    from concurrent.futures import ThreadPoolExecutor
+
+    def one(i: int) -> Basis:
+        d, sub = domains[i], report.sub(0.3 + 0.2 * i, 0.5 + 0.2 * i)
+        return _cached(cache, ("eigenbasis", mesh_digest(d), n_eigen, options.mass), hits,
+                       lambda: eigen_basis(d, n_eigen, mass=options.mass, child_process=options.child_processes,
+                                           progress=sub), report.check)
+
+    if not options.child_processes:
+        return [one(0), one(1)]
+    with ThreadPoolExecutor(max_workers=2) as pool:
+        futures = [pool.submit(one, i) for i in (0, 1)]
+        return [f.result() for f in futures]
 
 
 def _tetrahedralize_both(surfaces: list, options: MatchOptions, report: Reporter, cache, hits: list) -> list:

@@ -73,7 +73,6 @@ def check_edge_length_fac(value) -> None:
 
 
 #: Seconds between two looks at a running fTetWild child (progress, cancel).
-_POLL = 0.1
 _WORKER = os.path.join(os.path.dirname(os.path.abspath(__file__)), "_ftetwild_worker.py")
 
 
@@ -86,39 +85,25 @@ def _time_limit(n_faces: int) -> float:
 def _run_ftetwild(vertices: np.ndarray, faces: np.ndarray, options: dict, report: Reporter):
     """fTetWild in a child process (``_ftetwild_worker.py``): (V, T) arrays, or a clear error."""
     import json
-    import subprocess
+
+    from .child_process import run_worker
 
     with tempfile.TemporaryDirectory(prefix="volfmaps_tetwild_") as scratch:
         source, destination = os.path.join(scratch, "in.npz"), os.path.join(scratch, "out.npz")
         np.savez(source, vertices=np.asarray(vertices, np.float64), faces=np.asarray(faces, np.int64),
                  options=json.dumps({k: (v.item() if isinstance(v, np.generic) else v) for k, v in options.items()}))
-        env = dict(os.environ, PYTHONPATH=os.pathsep.join(p for p in sys.path if p))
-        proc = subprocess.Popen([sys.executable, _WORKER, source, destination], cwd=scratch, env=env,
-                                stdin=subprocess.DEVNULL, stdout=subprocess.DEVNULL, stderr=subprocess.PIPE)
         limit = _time_limit(len(faces))
-        started = time.perf_counter()
         try:
-            while proc.poll() is None:
-                try:
-                    proc.wait(_POLL)
-                except subprocess.TimeoutExpired:
-                    report.check()
-                    if time.perf_counter() - started > limit:
-                        raise TetrahedralizationError(
-                            f"fTetWild did not finish within {limit:.0f} s on this {len(faces)}-face surface, far "
-                            "longer than a surface of that size needs (it happens on soups of intersecting "
-                            "triangles); it was stopped and nothing was changed. Repair the surface (remesh, "
-                            "or close and merge its pieces) or try preset='draft'"
-                        ) from None
-        except BaseException:  # cancelled, timed out or interrupted: the child goes too
-            proc.kill()
-            proc.wait()
-            raise
-        stderr = proc.stderr.read().decode(errors="replace").strip() if proc.stderr else ""
-        if proc.returncode != 0 or not os.path.isfile(destination):
-            how = f"was killed by signal {-proc.returncode}" if proc.returncode < 0 else \
-                f"exited with code {proc.returncode}"
-            last = stderr.splitlines()[-1] if stderr else "no message"
+            code, last = run_worker([_WORKER, source, destination], report, limit, scratch)
+        except TimeoutError:
+            raise TetrahedralizationError(
+                f"fTetWild did not finish within {limit:.0f} s on this {len(faces)}-face surface, far "
+                "longer than a surface of that size needs (it happens on soups of intersecting "
+                "triangles); it was stopped and nothing was changed. Repair the surface (remesh, "
+                "or close and merge its pieces) or try preset='draft'"
+            ) from None
+        if code != 0 or not os.path.isfile(destination):
+            how = f"was killed by signal {-code}" if code < 0 else f"exited with code {code}"
             raise TetrahedralizationError(
                 f"fTetWild {how} on this surface ({last}); nothing was changed. Try preset='fine', "
                 "a smaller epsilon, or repair the surface (close holes, remove degenerate faces)"

@@ -1,0 +1,65 @@
+"""Native work in child processes: the same numbers, crashes and cancels become clear errors."""
+
+import threading
+import time
+
+import numpy as np
+import pytest
+
+from core import ChildProcessFailed, MatchOptions, SolverError, eigen_basis, match
+from core.child_process import run_worker
+from core.errors import Cancelled
+from core.operators import laplacian
+from core.progress import Reporter
+from core.shapes import icosphere
+
+
+def test_a_basis_from_the_child_is_the_in_process_one():
+    sphere = icosphere(3)
+    here, there = eigen_basis(sphere, 30), eigen_basis(sphere, 30, child_process=True)
+    assert there.info["child_process"] is True
+    np.testing.assert_allclose(there.evals, here.evals, rtol=0, atol=1e-12)
+    np.testing.assert_allclose(there.functions, here.functions, rtol=0, atol=1e-10)
+
+
+def test_an_error_in_the_child_comes_back_as_itself():
+    S, A = laplacian(icosphere(1))
+    from core.eigen import eigensolve_in_child
+
+    with pytest.raises(SolverError, match="asked for 500 eigenpairs of a 42-vertex operator"):
+        eigensolve_in_child(S, A, 500)
+
+
+def test_a_crash_is_reported_and_a_cancel_ends_the_child(tmp_path):
+    code, _ = run_worker(["-c", "import ctypes; ctypes.string_at(0)"], Reporter(None, None), None, str(tmp_path))
+    assert code == -11  # a segmentation fault in the child, and this process goes on
+    cancel = threading.Event()
+    threading.Timer(0.5, cancel.set).start()
+    start = time.perf_counter()
+    with pytest.raises(Cancelled):
+        run_worker(["-c", "import time; time.sleep(60)"], Reporter(None, cancel), None, str(tmp_path))
+    assert time.perf_counter() - start < 2.0
+    with pytest.raises(TimeoutError):
+        run_worker(["-c", "import time; time.sleep(60)"], Reporter(None, None), 0.3, str(tmp_path))
+
+
+def test_a_crashing_solve_becomes_child_process_failed(monkeypatch):
+    from core import child_process
+
+    monkeypatch.setattr(child_process, "_WORKER", "-c")  # the "worker" is now a script that segfaults
+    monkeypatch.setattr(child_process, "_CORE", "import ctypes; ctypes.string_at(0)")
+    S, A = laplacian(icosphere(1))
+    from core.eigen import eigensolve_in_child
+
+    with pytest.raises(ChildProcessFailed, match="killed by signal 11"):
+        eigensolve_in_child(S, A, 5)
+
+
+def test_match_is_the_same_with_and_without_child_processes():
+    sphere = icosphere(3)
+    target = type(sphere)(sphere.vertices * [1.3, 1.0, 0.8], sphere.faces)
+    maps = [match(sphere, target, MatchOptions(transfer_volume=False, n_eigen=40, k_final=30, child_processes=cp))
+            for cp in (True, False)]
+    np.testing.assert_array_equal(maps[0].surface_map, maps[1].surface_map)
+    with pytest.raises(Exception, match="child_processes must be True or False"):
+        MatchOptions(child_processes="yes").validated()
