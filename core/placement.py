@@ -180,10 +180,7 @@ def place_volume(
     if not np.abs(tet_signed_volumes(X, source.tets)).sum() > 0:
         # the correspondence collapsed the boundary (a degenerate map): start from the rest shape moved and
         # scaled onto the boundary positions, and let the pull bring the boundary there
-        rest = source.vertices - source.vertices.mean(axis=0)
-        spread = np.sqrt(((boundary_positions - boundary_positions.mean(axis=0)) ** 2).sum(axis=1).mean())
-        size = np.sqrt((rest[boundary_ids] ** 2).sum(axis=1).mean())
-        X = rest * (spread / size if spread > 0 else 1.0) + boundary_positions.mean(axis=0)
+        X = _rest_shape_on(source, boundary_ids, boundary_positions)
     inverted0 = int((tet_signed_volumes(X, source.tets) * rest_sign <= 0).sum())
     n = source.n_vertices
     on_boundary = np.zeros(n, dtype=bool)
@@ -204,6 +201,22 @@ def place_volume(
                      max_evaluations=max_evaluations, stats=stats)
         if surface is not None:
             X = _project_boundary_where_valid(X, source.tets, boundary_ids, surface, rest_sign)
+        if stats["inverted_after"] > 0:
+            # a map folded so badly that the folds do not come out (messy surfaces matched automatically):
+            # start again from the rest shape, which has none, and let the pull bring the boundary as near
+            # to the map as the tets allow; keep whichever has fewer inverted tets
+            again: dict = {}
+            Y = untangle(_rest_shape_on(source, boundary_ids, boundary_positions), source.tets,
+                         np.zeros(n, dtype=bool), source.vertices, report.sub(0.9, 1.0), anchors=boundary_ids,
+                         anchor_positions=boundary_positions, anchor_weight=anchor_weight,
+                         max_evaluations=max_evaluations, stats=again)
+            if surface is not None:
+                Y = _project_boundary_where_valid(Y, source.tets, boundary_ids, surface, rest_sign)
+            stats["restarted_from_rest"] = {"inverted_after": again["inverted_after"],
+                                            "kept": again["inverted_after"] < stats["inverted_after"]}
+            if again["inverted_after"] < stats["inverted_after"]:
+                X, stats["inverted_after"] = Y, again["inverted_after"]
+        if surface is not None:
             _, _, off = locate_on_surface(X[boundary_ids], surface)
             freed[boundary_ids] = off > 1e-9 * np.ptp(surface.vertices, axis=0).max()
     shift = np.linalg.norm(X[boundary_ids] - boundary_positions, axis=1)
@@ -212,6 +225,14 @@ def place_volume(
                  boundary_shift_max=float(shift.max()) if shift.size else 0.0)
     report(1.0, "volume placed")
     return TetMesh(X, source.tets), stats
+
+
+def _rest_shape_on(source: TetMesh, boundary_ids: np.ndarray, boundary_positions: np.ndarray) -> np.ndarray:
+    """(n, 3): the rest tet mesh moved and scaled onto the boundary positions' centre and spread."""
+    rest = source.vertices - source.vertices.mean(axis=0)
+    spread = np.sqrt(((boundary_positions - boundary_positions.mean(axis=0)) ** 2).sum(axis=1).mean())
+    size = np.sqrt((rest[boundary_ids] ** 2).sum(axis=1).mean())
+    return rest * (spread / size if spread > 0 and size > 0 else 1.0) + boundary_positions.mean(axis=0)
 
 
 def _project_boundary_where_valid(

@@ -84,6 +84,17 @@ def test_place_volume_slides_the_boundary_where_it_forces_folds():
     assert np.linalg.norm(placed.vertices[ids] - bent.vertices[ids], axis=1).mean() < noise
 
 
+def test_a_map_too_folded_to_untangle_restarts_from_the_rest_shape():
+    """A scrambled boundary map and a small budget: the folds do not come out, so the placement starts again from
+    the rest shape (no inverted tet) pulled towards the given positions, and the result has no inverted tet."""
+    rest, bent = twisted_bar((12, 4, 4), twist=np.pi / 2)
+    ids = rest.boundary.vertex_ids
+    positions = bent.vertices[ids][np.random.default_rng(0).permutation(len(ids))]
+    placed, stats = place_volume(rest, ids, positions, max_evaluations=200)
+    assert stats["restarted_from_rest"]["kept"] is True
+    assert stats["inverted_after"] == 0 and _inverted(placed.vertices, rest) == 0
+
+
 def test_points_through_an_affine_placement_are_exact():
     rest = box_tet_mesh(4)
     A = np.array([[1.2, 0.3, 0.0], [0.0, 0.9, 0.2], [0.1, 0.0, 1.1]])
