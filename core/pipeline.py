@@ -839,7 +839,8 @@ def _match_once(
     # 2. bases
     n_eigen = min(options.n_eigen, min(d.n_vertices for d in domains) - 1)
     if options.k_final > n_eigen and options.basis == "lbo":
-        raise VolFMapsError(f"the meshes are too small for k_final={options.k_final} (max {n_eigen})")
+        raise VolFMapsError(f"the meshes are too small for k_final={options.k_final} (max {n_eigen}): set "
+                            f"k_final and n_eigen to at most {n_eigen}")
     lbos = _eigenbases(domains, n_eigen, options, report, cache, hits)
     lap("eigenbasis")
     bases = [_zoom_basis(b, d.vertices, options) for b, d in zip(lbos, domains)]

@@ -441,6 +441,25 @@ def test_error_paths_report_and_change_nothing(scene, ext):
     assert json.loads(s.last_report)["main_parts_only"] is True
 
 
+def test_small_meshes_get_a_map_that_fits_them(scene, ext):
+    """Two 42-vertex ico spheres with the default map size of 120: the add-on lowers it to 41 and says so,
+    where the core alone stops with an error that names the largest size."""
+    src = add_sphere("Small", subdivisions=2)
+    tgt = add_sphere("Small2", location=(3, 0, 0), scale=(1.2, 1.0, 0.9), subdivisions=2)
+    s = scene.volfmaps
+    s.source, s.target, s.correspondence, s.preset = src, tgt, "identity", "draft"
+    assert bpy.ops.volfmaps.match() == {"FINISHED"}
+    state = __import__(f"{ext.__name__}.volfmaps_addon.state", fromlist=["x"])
+    result = state.MATCHES[("Small", "Small2")].result
+    assert result.C.shape == (41, 41)
+    np.testing.assert_array_equal(result.surface_map, np.arange(42))
+    core = __import__(f"{ext.__name__}.core", fromlist=["x"])  # the extension's own copy, as Blender loads it
+    bridge = __import__(f"{ext.__name__}.volfmaps_addon.bridge", fromlist=["x"])
+    with pytest.raises(core.VolFMapsError, match="set k_final and n_eigen to at most 41"):
+        core.match(bridge.object_to_trimesh(src), bridge.object_to_trimesh(tgt),
+                   core.MatchOptions(correspondence="identity", preset="draft"))
+
+
 def test_ngons_are_triangulated(scene, ext):
     bpy.ops.mesh.primitive_cylinder_add(vertices=16)  # two 16-gons as caps
     cyl = bpy.context.active_object
