@@ -163,6 +163,10 @@ class MatchOptions:
         a crash in the native solvers becomes a :class:`core.ChildProcessFailed` instead of
         ending the process (in Blender, the artist's session), a cancel ends them within 0.1 s, and the two
         solves use both cores. False solves them here, one after the other. fTetWild always runs in a child.
+    fit_map_size : bool
+        When the meshes have fewer vertices than ``k_final`` needs: lower ``k_final`` (and ``k_init``) to what
+        they allow and say so in ``diagnostics["map_size_lowered"]`` (the add-on's choice), instead of
+        stopping with an error that names the largest size (default False).
     """
 
     correspondence: str = "auto"
@@ -193,6 +197,7 @@ class MatchOptions:
     working_vertices: int | None = 8000
     bijective_iterations: int | None = None
     child_processes: bool = True
+    fit_map_size: bool = False
 
     @classmethod
     def paper(cls, **changes) -> MatchOptions:
@@ -255,7 +260,8 @@ class MatchOptions:
         wv = self.working_vertices
         if wv is not None and (isinstance(wv, bool) or not isinstance(wv, (int, np.integer)) or wv < 100):
             raise VolFMapsError(f"options.working_vertices must be None or an integer >= 100, got {wv!r}")
-        for name in ("transfer_volume", "untangle", "retry_mirrored", "multi_start", "child_processes"):
+        for name in ("transfer_volume", "untangle", "retry_mirrored", "multi_start", "child_processes",
+                     "fit_map_size"):
             if not isinstance(getattr(self, name), (bool, np.bool_)):
                 raise VolFMapsError(f"options.{name} must be True or False, got {getattr(self, name)!r}")
         lw = self.landmark_weight
@@ -838,9 +844,14 @@ def _match_once(
 
     # 2. bases
     n_eigen = min(options.n_eigen, min(d.n_vertices for d in domains) - 1)
+    lowered = None
     if options.k_final > n_eigen and options.basis == "lbo":
-        raise VolFMapsError(f"the meshes are too small for k_final={options.k_final} (max {n_eigen}): set "
-                            f"k_final and n_eigen to at most {n_eigen}")
+        if not options.fit_map_size or n_eigen < 2:
+            raise VolFMapsError(f"the meshes are too small for k_final={options.k_final} (max {n_eigen}): set "
+                                f"k_final and n_eigen to at most {n_eigen}")
+        lowered = {"k_final": [options.k_final, n_eigen], "vertices": min(d.n_vertices for d in domains)}
+        options = replace(options, k_final=n_eigen,
+                          k_init=None if options.k_init is None else min(options.k_init, n_eigen))
     lbos = _eigenbases(domains, n_eigen, options, report, cache, hits)
     lap("eigenbasis")
     bases = [_zoom_basis(b, d.vertices, options) for b, d in zip(lbos, domains)]
@@ -942,6 +953,7 @@ def _match_once(
         },
         surface_orientation_reversed=orientation_reversal(surface_map, surfaces[0], surfaces[1]),
         main_parts_only=loose_parts,
+        map_size_lowered=lowered,
         fmap_orthogonality=fmap_orthogonality(C_lbo),
         fmap_laplacian_commutativity=fmap_laplacian_commutativity(
             C_lbo, lbos[0].evals[:k_lbo], lbos[1].evals[:k_lbo]

@@ -442,8 +442,8 @@ def test_error_paths_report_and_change_nothing(scene, ext):
 
 
 def test_small_meshes_get_a_map_that_fits_them(scene, ext):
-    """Two 42-vertex ico spheres with the default map size of 120: the add-on lowers it to 41 and says so,
-    where the core alone stops with an error that names the largest size."""
+    """Two 42-vertex ico spheres with the default map size of 120: the add-on lowers it to 41 and says so
+    (``fit_map_size``), where the core's default stops with an error that names the largest size."""
     src = add_sphere("Small", subdivisions=2)
     tgt = add_sphere("Small2", location=(3, 0, 0), scale=(1.2, 1.0, 0.9), subdivisions=2)
     s = scene.volfmaps
@@ -451,7 +451,8 @@ def test_small_meshes_get_a_map_that_fits_them(scene, ext):
     assert bpy.ops.volfmaps.match() == {"FINISHED"}
     state = __import__(f"{ext.__name__}.volfmaps_addon.state", fromlist=["x"])
     result = state.MATCHES[("Small", "Small2")].result
-    assert result.C.shape == (41, 41)
+    assert result.C.shape == (41, 41) and result.diagnostics["map_size_lowered"]["k_final"] == [120, 41]
+    assert json.loads(s.last_report)["map_size_lowered"]["vertices"] == 42
     np.testing.assert_array_equal(result.surface_map, np.arange(42))
     core = __import__(f"{ext.__name__}.core", fromlist=["x"])  # the extension's own copy, as Blender loads it
     bridge = __import__(f"{ext.__name__}.volfmaps_addon.bridge", fromlist=["x"])

@@ -61,19 +61,6 @@ def pair_problem(context) -> str | None:
     return None
 
 
-def _fit_map_size(options, smallest: int, operator):
-    """The options with the map sizes lowered to what a mesh of ``smallest`` vertices has (an INFO says so)."""
-    from dataclasses import replace
-
-    cap = smallest - 1
-    if options.space != "surface" or cap < 2 or (options.k_final <= cap and options.n_eigen <= cap):
-        return options
-    operator.report({"INFO"}, f"the meshes have only {smallest} vertices: map size {options.k_final} -> "
-                              f"{min(options.k_final, cap)} functions")
-    k_init = None if options.k_init is None else min(options.k_init, cap)
-    return replace(options, k_final=min(options.k_final, cap), n_eigen=min(options.n_eigen, cap), k_init=k_init)
-
-
 def _store_report(context, payload: dict) -> None:
     context.scene.volfmaps.last_report = json.dumps(payload, default=float)
 
@@ -169,7 +156,6 @@ class _PairOperator(AsyncOperatorMixin):
             landmarks = landmark_pairs(source, target, settings.landmark_prefix)
         options = settings.match_options(landmarks)
         src, tgt = object_to_trimesh(source, "source"), object_to_trimesh(target, "target")
-        options = _fit_map_size(options, min(src.n_vertices, tgt.n_vertices), self)
         key = (mesh_digest(src), mesh_digest(tgt), repr(options))
         return {"source": source.name, "target": target.name, "src": src, "tgt": tgt,
                 "options": options, "key": key, "cache_dir": settings.cache_path()}
@@ -206,7 +192,12 @@ class _PairOperator(AsyncOperatorMixin):
             "surface_orientation_reversed": d.get("surface_orientation_reversed"),
             "mirrored_retry": d.get("mirrored_retry"),
             "main_parts_only": d.get("main_parts_only", False),
+            "map_size_lowered": d.get("map_size_lowered"),
         })
+        lowered = d.get("map_size_lowered")
+        if lowered and not reused:
+            self.report({"INFO"}, f"the meshes have only {lowered['vertices']} vertices: map size "
+                                  f"{lowered['k_final'][0]} -> {lowered['k_final'][1]}")
 
 
 class VOLFMAPS_OT_match(_PairOperator, bpy.types.Operator):

@@ -154,6 +154,7 @@ class VolFMapsSettings(bpy.types.PropertyGroup):
             edge_length_fac=self.edge_length_fac(),
             working_vertices=None if self.working_vertices == 0 else max(self.working_vertices, 100),
             bijective_iterations=None if self.one_to_one < 0 else self.one_to_one,
+            fit_map_size=True,  # small meshes get the largest map they allow (the report says so)
         )
 
     def edge_length_fac(self) -> float | None:
