@@ -25,10 +25,14 @@ __all__ = ["wrap", "wrap_quality"]
 
 def _edge_weights(vertices: np.ndarray, faces: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
     """Unique edges (e, 2) and positive cotangent weights (e,) (negative ones clamped, for stability)."""
-    S = sp.coo_matrix(-surface_cotangent_stiffness(vertices, faces))
+    with np.errstate(invalid="ignore", divide="ignore"):  # degenerate faces of a messy input: weights nan/inf
+        S = sp.coo_matrix(-surface_cotangent_stiffness(vertices, faces))
     upper = S.row < S.col
     edges = np.column_stack([S.row[upper], S.col[upper]])
-    weights = np.maximum(S.data[upper], 1e-3 * max(float(np.abs(S.data[upper]).mean()), 1e-300))
+    data = S.data[upper]
+    finite = np.isfinite(data)
+    scale = float(np.abs(data[finite]).mean()) if finite.any() else 1.0
+    weights = np.maximum(np.where(finite, data, 0.0), 1e-3 * max(scale, 1e-300))
     return edges, weights
 
 
@@ -98,7 +102,8 @@ def wrap(
     L = sp.coo_matrix((np.r_[w, w, -w, -w], (np.r_[edges[:, 0], edges[:, 1], edges[:, 0], edges[:, 1]],
                                               np.r_[edges[:, 0], edges[:, 1], edges[:, 1], edges[:, 0]])),
                       shape=(n, n)).tocsr()
-    mass = np.asarray(surface_mass(rest, source.faces).diagonal())
+    mass = np.nan_to_num(np.asarray(surface_mass(rest, source.faces).diagonal()))
+    mass = np.maximum(mass, 1e-6 * max(float(mass.mean()), 1e-300))  # a vertex of degenerate faces only
     # trust the images where the snapped mesh is sound; around collapsed or flipped faces let the shape decide
     trusted = np.ones(n)
     trusted[source.faces[_bad_faces(start, source.faces, target)].ravel()] = 0.0

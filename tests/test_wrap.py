@@ -49,6 +49,22 @@ def test_wrap_on_faust_removes_most_collapses_and_flips():
     assert error < 0.0100
 
 
+def test_wrap_of_a_messy_surface_stays_finite():
+    """One vertex per face corner (an unwelded export) plus a zero-area face on three coincident vertices: the
+    cotangent weights there are not finite and, before the fix, the solve was singular (trimesh_wallhole.obj
+    in the add-on sweep)."""
+    sphere = icosphere(2)
+    corners = sphere.vertices[sphere.faces].reshape(-1, 3)
+    vertices = np.vstack([corners, np.repeat(corners[:1], 3, axis=0)])
+    faces = np.vstack([np.arange(len(corners)).reshape(-1, 3), len(corners) + np.arange(3)[None]])
+    messy = TriMesh(vertices, faces)
+    target = TriMesh(vertices * [1.2, 1.0, 0.9], faces)
+    r = match(messy, target, MatchOptions(correspondence="identity", transfer_volume=False, n_eigen=40, k_final=30))
+    wrapped = wrap(r, iterations=10)
+    assert np.isfinite(wrapped.vertices).all()
+    assert wrap_quality(wrapped, target)["max_surface_distance"] < 1e-6
+
+
 def test_wrap_refuses_bad_settings():
     sphere = icosphere(2)
     r = match(sphere, sphere, MatchOptions(correspondence="identity", transfer_volume=False, n_eigen=30, k_final=20))
