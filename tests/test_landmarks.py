@@ -91,6 +91,7 @@ def _tool(ext):
     class Tool:
         invoke, modal, _status, _end, _hit, _finish = (operator.invoke, operator.modal, operator._status,
                                                        operator._end, operator._hit, operator._finish)
+        real_ray = operator.ray_from_event
 
         def __init__(self):
             self.reports = []
@@ -116,6 +117,7 @@ def test_clicks_drags_deletes_undo_and_enter_store_the_pairs(ext, spheres):
 
     assert tool.invoke(context, Event("LEFTMOUSE")) == {"RUNNING_MODAL"}
     assert context.window_manager.handlers == [tool]
+    assert tool.real_ray(context, Event("LEFTMOUSE")) is None  # no 3D view here: no ray, clicks pass through
     assert tool.modal(context, Event("WHEELUPMOUSE")) == {"PASS_THROUGH"}  # navigation goes to the view
     click(src, v[0])
     click(src, v[1])  # a second source click moves the point still waiting for its partner

@@ -109,16 +109,12 @@ class LandmarkEdits:
         return out
 
 
-def _ray_from_event(context, event):
-    """(origin, direction) in world space of the ray under the mouse, or None outside a 3D view."""
-    from bpy_extras import view3d_utils
-
-    region, rv3d = context.region, getattr(context, "region_data", None)
-    if region is None or rv3d is None:
-        return None
-    coord = (event.mouse_region_x, event.mouse_region_y)
-    return (view3d_utils.region_2d_to_origin_3d(region, rv3d, coord),
-            view3d_utils.region_2d_to_vector_3d(region, rv3d, coord))
+def _view_region(area):
+    """(the 3D view's WINDOW region, its RegionView3D) of ``area``, or (None, None)."""
+    if area is None or area.type != "VIEW_3D":
+        return None, None
+    region = next((r for r in area.regions if r.type == "WINDOW"), None)
+    return region, area.spaces.active.region_3d
 
 
 def _draw_points(tool) -> None:
@@ -167,7 +163,21 @@ class VOLFMAPS_OT_place_landmarks(bpy.types.Operator):
     bl_label = "Place Landmarks"
     bl_options = {"REGISTER", "UNDO"}
 
-    ray_from_event = staticmethod(_ray_from_event)
+    def ray_from_event(self, context, event):
+        """(origin, direction) in world space of the ray under the mouse, or None outside the 3D view.
+
+        The tool is started from the sidebar, so the context's region is the sidebar's: the ray is cast in
+        the view's own WINDOW region, from the mouse position relative to it."""
+        from bpy_extras import view3d_utils
+
+        region, rv3d = self._view
+        if region is None:
+            return None
+        coord = (event.mouse_x - region.x, event.mouse_y - region.y)
+        if not (0 <= coord[0] < region.width and 0 <= coord[1] < region.height):
+            return None
+        return (view3d_utils.region_2d_to_origin_3d(region, rv3d, coord),
+                view3d_utils.region_2d_to_vector_3d(region, rv3d, coord))
 
     poll = classmethod(poll_pair)
 
@@ -184,7 +194,11 @@ class VOLFMAPS_OT_place_landmarks(bpy.types.Operator):
         self.edits = LandmarkEdits(stored_landmarks(source), stored_landmarks(target))
         self.dragging = False
         self._handles = []
-        if context.area is not None and context.area.type == "VIEW_3D" and not bpy.app.background:
+        self._view = _view_region(context.area)
+        if self._view[0] is None and not bpy.app.background:
+            self.report({"WARNING"}, "Place Landmarks works in a 3D viewport: start it from the VolFMaps tab there")
+            return {"CANCELLED"}
+        if self._view[0] is not None and not bpy.app.background:
             space = bpy.types.SpaceView3D
             self._handles = [
                 ("WINDOW", space.draw_handler_add(_draw_points, (self,), "WINDOW", "POST_VIEW")),
@@ -216,6 +230,8 @@ class VOLFMAPS_OT_place_landmarks(bpy.types.Operator):
         if event.type in NAVIGATION:
             return {"PASS_THROUGH"}
         if event.type == "LEFTMOUSE" and event.value == "PRESS":
+            if self.ray_from_event(context, event) is None:
+                return {"PASS_THROUGH"}  # outside the view: the sidebar's buttons keep working
             hit = self._hit(context, event)
             if hit is not None:
                 near = self.edits.marker_near(hit.role, hit.location, self.picker)
