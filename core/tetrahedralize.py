@@ -285,8 +285,13 @@ class SurfaceLocator:
                                  shape=(len(V), nf))
         self._ring_width = max(int(np.diff(self._vf.indptr).max()), 1) if nf else 1
 
-    def __call__(self, points: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-        """``face`` (m,), barycentric ``weights`` (m, 3) and ``distance`` (m,) of each point's closest point."""
+    def __call__(self, points: np.ndarray, normals: np.ndarray | None = None
+                 ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """``face`` (m,), barycentric ``weights`` (m, 3) and ``distance`` (m,) of each point's closest point.
+
+        With ``normals`` (m, 3), a candidate face facing against the point's normal is taken only when no
+        candidate faces with it (normal-aware closest points: a vertex on one finger does not jump to the
+        facing side of the next)."""
         points = np.asarray(points, dtype=np.float64)
         V, faces = self.surface.vertices, self.surface.faces
         k, vf, ring_width = self.k, self._vf, self._ring_width
@@ -305,7 +310,12 @@ class SurfaceLocator:
         pts = np.repeat(points, kk, axis=0)
         f = faces[cand.ravel()]
         w, d2 = closest_points_on_triangles(pts, V[f[:, 0]], V[f[:, 1]], V[f[:, 2]])
-        best = np.argmin(d2.reshape(m, kk), axis=1)
+        score = d2
+        if normals is not None:
+            face_normals = np.cross(V[f[:, 1]] - V[f[:, 0]], V[f[:, 2]] - V[f[:, 0]])
+            against = np.einsum("ij,ij->i", face_normals, np.repeat(np.asarray(normals, np.float64), kk, axis=0)) <= 0
+            score = d2 + against * (1.0 + d2.max())
+        best = np.argmin(score.reshape(m, kk), axis=1)
         flat = np.arange(m) * kk + best
         return cand.ravel()[flat], w[flat], np.sqrt(d2[flat])
 

@@ -4,7 +4,8 @@ The surface correspondence alone snaps every source vertex onto a target vertex,
 land on one point and faces collapse or flip. :func:`wrap` starts from those images (each source vertex's
 matched point on the target surface) and relaxes the mesh with an as-rigid-as-possible energy (Sorkine and
 Alexa 2007) against the source's own shape, scaled to the target's area, with a soft pull towards the
-images, projecting every vertex back onto the target surface after each step: the result follows the target
+images, projecting every vertex back onto the target surface after each step (onto the closest face that
+faces the same way as the vertex, so thin parts such as fingers do not swap sides): the result follows the target
 smoothly, keeps the source's proportions locally and lies on the target surface.
 """
 
@@ -17,8 +18,9 @@ import scipy.sparse.linalg as spla
 from .errors import VolFMapsError
 from .mesh import TriMesh
 from .operators import surface_cotangent_stiffness, surface_mass
-from .placement import boundary_positions, project_onto_surface
+from .placement import boundary_positions
 from .progress import CancelFlag, ProgressCallback, Reporter
+from .tetrahedralize import SurfaceLocator
 
 __all__ = ["wrap", "wrap_quality"]
 
@@ -62,7 +64,7 @@ def _rotations(covariance: np.ndarray) -> np.ndarray:
 def wrap(
     result,
     *,
-    iterations: int = 60,
+    iterations: int = 30,
     pull: float = 3.0,
     progress: ProgressCallback | None = None,
     cancel: CancelFlag = None,
@@ -111,6 +113,7 @@ def wrap(
     solver = spla.splu((L + sp.diags(pull_w + 1e-12 * float(w.mean()))).tocsc())
     e_rest = rest[edges[:, 1]] - rest[edges[:, 0]]
     P = start.copy()
+    locator = SurfaceLocator(target)
     for it in range(int(iterations)):
         report(it / max(int(iterations), 1), f"wrap: relaxing ({it + 1}/{iterations})")
         e_cur = P[edges[:, 1]] - P[edges[:, 0]]
@@ -124,9 +127,19 @@ def wrap(
         np.add.at(b, edges[:, 1], rotated)
         np.add.at(b, edges[:, 0], -rotated)
         P = solver.solve(b + pull_w[:, None] * start)
-        P = project_onto_surface(P, target)
+        P = _onto(P, source.faces, locator, target)
     report(1.0, "wrap done")
     return TriMesh(P, source.faces)
+
+
+def _onto(P: np.ndarray, faces: np.ndarray, locator, target: TriMesh) -> np.ndarray:
+    """``P`` projected onto the target surface, each vertex onto a face that faces like the vertex's own."""
+    face_normals = np.cross(P[faces[:, 1]] - P[faces[:, 0]], P[faces[:, 2]] - P[faces[:, 0]])
+    normals = np.zeros_like(P)
+    for corner in range(3):
+        np.add.at(normals, faces[:, corner], face_normals)
+    face, weights, _ = locator(P, normals)
+    return np.einsum("mk,mkd->md", weights, target.vertices[target.faces[face]])
 
 
 def wrap_quality(wrapped: TriMesh, target: TriMesh, reference_normals: np.ndarray | None = None) -> dict:

@@ -31,8 +31,9 @@ def test_wrap_on_faust_removes_most_collapses_and_flips():
     """FAUST 089 -> 090 with 5 landmarks. With nearest-neighbour maps, snapping to the matched vertices (the old
     Retopologize) flipped 29% of the faces and collapsed vertices onto each other. The default map is now
     one-to-one (FAUST shares a template): snapped, no two vertices meet and 7.1% of the faces flip; after wrap
-    the error is 0.0082 m and 0.57% of the faces flip (1.4% with the old 12 steps), every vertex on the
-    surface, the closest pair 3.9e-5 of the diagonal apart. The issue's bar is 0.5% (docs/matching.md)."""
+    (30 steps, normal-aware projection) the error is 0.0081 m and 0.24% of the faces flip (1.4% with the old
+    12 steps and nearest-point projection), every vertex on the surface, the closest pair 3.9e-5 of the
+    diagonal apart: issue 12's bars (0.015 m, 1e-3, 1e-5, 0.5%)."""
     folder = data_file("surface/faust/tr_reg_089.off").parent
     src, tgt = read_mesh(folder / "tr_reg_089.off"), read_mesh(folder / "tr_reg_090.off")
     lm = farthest_point_sampling(tgt.vertices, 5)
@@ -44,7 +45,7 @@ def test_wrap_on_faust_removes_most_collapses_and_flips():
     assert r.diagnostics["one_to_one"]["iterations"] >= 1
     assert before["min_vertex_distance"] > 0.0 and before["flipped_faces"] > 0.03
     assert after["max_surface_distance"] < 1e-3 and after["min_vertex_distance"] > 1e-5
-    assert after["flipped_faces"] < 0.008
+    assert after["flipped_faces"] <= 0.005
     error = np.linalg.norm(wrapped.vertices - tgt.vertices, axis=1).mean()
     assert error < 0.0100
 
