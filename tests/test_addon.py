@@ -365,6 +365,29 @@ def test_show_correspondence_and_retopologize(scene, ext):
     assert np.allclose(co.reshape(-1, 3).mean(axis=0), [3, 0, 0], atol=0.05)
 
 
+def test_retopologize_keeps_shape_keys_as_offsets(scene, ext):
+    """A source with a shape key (vertex 0 pushed out by 0.3 along x): the wrapped copy's basis is the wrapped
+    positions and its key the same offset on top of them (same size shapes: scale 1)."""
+    src, tgt = pair(scene, deform=False)
+    src.shape_key_add(name="Basis")
+    bulge = src.shape_key_add(name="Bulge")
+    bulge.data[0].co = (bulge.data[0].co[0] + 0.3, bulge.data[0].co[1], bulge.data[0].co[2])
+    assert bpy.ops.volfmaps.retopologize() == {"FINISHED"}
+    wrapped = bpy.data.objects["Src_wrapped_to_Tgt"]
+    keys = wrapped.data.shape_keys.key_blocks
+    assert [k.name for k in keys] == ["Basis", "Bulge"]
+    n = len(wrapped.data.vertices)
+    basis, moved, co = (np.zeros(3 * n, dtype=np.float32) for _ in range(3))
+    keys["Basis"].data.foreach_get("co", basis)
+    keys["Bulge"].data.foreach_get("co", moved)
+    wrapped.data.vertices.foreach_get("co", co)
+    np.testing.assert_allclose(basis, co, atol=1e-6)
+    offset = (moved - basis).reshape(-1, 3)
+    np.testing.assert_allclose(offset[0], [0.3, 0.0, 0.0], atol=0.02)
+    assert np.abs(offset[1:]).max() < 1e-6
+    assert np.allclose(basis.reshape(-1, 3).mean(axis=0), [3, 0, 0], atol=0.05)  # on the target, not the source
+
+
 def test_surface_matching_by_default_also_places_the_volume(scene, ext):
     src, tgt = pair(scene, deform=False)
     assert scene.volfmaps.space == "surface"  # the product's default, as core's

@@ -420,6 +420,24 @@ class VOLFMAPS_OT_show_correspondence(_PairOperator, bpy.types.Operator):
         return {"FINISHED"}
 
 
+def _shape_keys_as_offsets(me, source, positions: np.ndarray, scale: float) -> None:
+    """Every shape key of ``me`` (a copy of the source's mesh) re-based on the wrapped ``positions``: its offset
+    from the basis, in world space, scaled by ``scale`` (the target's size over the source's)."""
+    keys = me.shape_keys.key_blocks
+    n = len(me.vertices)
+
+    def coords(block):
+        co = np.empty(3 * n, dtype=np.float32)
+        block.data.foreach_get("co", co)
+        return co.reshape(-1, 3).astype(np.float64)
+
+    basis = coords(me.shape_keys.reference_key)
+    linear = np.array(source.matrix_world, dtype=np.float64)[:3, :3]
+    offsets = [(block, (coords(block) - basis) @ linear.T * scale) for block in keys]  # all read before writing
+    for block, offset in offsets:
+        block.data.foreach_set("co", (positions + offset).astype(np.float32).ravel())
+
+
 class VOLFMAPS_OT_retopologize(_PairOperator, bpy.types.Operator):
     """New object with the source's topology wrapped onto the target surface"""
 
@@ -431,9 +449,12 @@ class VOLFMAPS_OT_retopologize(_PairOperator, bpy.types.Operator):
         source = bpy.data.objects[payload["source"]]
         wrapped = wrap(result)  # laid on the target and relaxed: no vertex snapped onto another
         positions = wrapped.vertices
-        me = source.data.copy()  # keeps UVs, groups and materials of the source topology
+        me = source.data.copy()  # keeps UVs, groups, materials and shape keys of the source topology
         me.name = f"{source.name}_wrapped"
         me.vertices.foreach_set("co", positions.astype(np.float32).ravel())
+        if me.shape_keys is not None:
+            scale = np.sqrt(result.target_surface.area / max(result.source_surface.area, 1e-300))
+            _shape_keys_as_offsets(me, source, positions, scale)
         me.update()
         obj = bpy.data.objects.new(f"{source.name}_wrapped_to_{payload['target']}", me)
         context.scene.collection.objects.link(obj)  # identity matrix: positions are world space
