@@ -61,6 +61,14 @@ def pair_problem(context) -> str | None:
     return None
 
 
+def write_confidence(target, result) -> None:
+    """The map's confidence on the target: ``volfmaps_confidence_colors`` (green trusted, red stretched or
+    unexplained, blue mirrored; made the active colours) and the ``volfmaps_confidence`` score."""
+    confidence = map_confidence(result)
+    set_color_attribute(target.data, PREFIX + "confidence_colors", confidence.colors())
+    set_attribute(target.data, PREFIX + "confidence", confidence.score.astype(np.float32), "POINT")
+
+
 def _store_report(context, payload: dict) -> None:
     context.scene.volfmaps.last_report = json.dumps(payload, default=float)
 
@@ -201,7 +209,7 @@ class _PairOperator(AsyncOperatorMixin):
 
 
 class VOLFMAPS_OT_match(_PairOperator, bpy.types.Operator):
-    """Compute the dense correspondence from the source to the target (cached per mesh and settings)"""
+    """Compute the correspondence from the source to the target (cached) and colour the target by its confidence"""
 
     bl_idname = "volfmaps.match"
     bl_label = "Match"
@@ -224,6 +232,9 @@ class VOLFMAPS_OT_match(_PairOperator, bpy.types.Operator):
         if d.get("main_parts_only"):
             self.report({"INFO"}, "the meshes have different numbers of loose pieces: matched their largest pieces; "
                                   "the other pieces follow the nearest point of the body")
+        target = bpy.data.objects[payload["target"]]
+        if target.library is None and target.data.library is None:  # a linked mesh is not written to
+            write_confidence(target, result)
         self.report({"INFO"}, f"matched {payload['source']} -> {payload['target']} in "
                               f"{0.0 if reused else d['total_seconds']:.1f} s"
                               f"{' (cached)' if reused else ''}. {d['verdict']}")
@@ -404,10 +415,8 @@ class VOLFMAPS_OT_show_correspondence(_PairOperator, bpy.types.Operator):
         lo, hi = xyz.min(axis=0), xyz.max(axis=0)
         rgb = (xyz - lo) / np.maximum(hi - lo, 1e-12)
         set_color_attribute(source.data, PREFIX + "correspondence", rgb)
-        confidence = map_confidence(result)
-        set_color_attribute(target.data, PREFIX + "confidence_colors", confidence.colors())
+        write_confidence(target, result)
         set_color_attribute(target.data, PREFIX + "correspondence", rgb[result.surface_map])  # the active one
-        set_attribute(target.data, PREFIX + "confidence", confidence.score.astype(np.float32), "POINT")
         set_attribute(target.data, PREFIX + "source_vertex", result.surface_map.astype(np.int32), "POINT")
         for area in (context.screen.areas if context.screen else []):
             if area.type == "VIEW_3D":
@@ -416,7 +425,7 @@ class VOLFMAPS_OT_show_correspondence(_PairOperator, bpy.types.Operator):
                 shading.color_type = "VERTEX"
         self.report({"INFO"}, f"coloured {source.name} and {target.name} ({PREFIX}correspondence; "
                               f"{PREFIX}confidence_colors: green trusted, red stretched or unmatched, blue "
-                              f"mirrored). {confidence.verdict}")
+                              f"mirrored). {result.diagnostics['verdict']}")
         return {"FINISHED"}
 
 
