@@ -34,6 +34,7 @@ from pathlib import Path
 import numpy as np
 
 from .errors import VolFMapsError
+from .jsonable import jsonable
 
 __all__ = ["Pair", "read_pairs", "run_pair", "run_batch", "main"]
 
@@ -90,20 +91,6 @@ def read_pairs(path: str | Path) -> list[Pair]:
         pairs.append(Pair(name, absolute(row.get("source") or ""), absolute(row.get("target") or ""), corr,
                           None if lm is None else absolute(lm)))
     return pairs
-
-
-def _jsonable(value):
-    if isinstance(value, dict):
-        return {str(k): _jsonable(v) for k, v in value.items()}
-    if isinstance(value, (list, tuple)):
-        return [_jsonable(v) for v in value]
-    if isinstance(value, np.ndarray):
-        return value.tolist()
-    if isinstance(value, np.generic):
-        return value.item()
-    if isinstance(value, float) and not np.isfinite(value):
-        return None
-    return value
 
 
 def _write_atomic(path: Path, write) -> None:
@@ -175,8 +162,8 @@ def run_pair(pair: Pair, out: str, options: dict | None = None, cache_dir: str |
     if result is not None:
         keep = ("timings", "sizes", "flipped_tets", "surface_orientation_reversed", "fmap_orthogonality",
                 "fmap_laplacian_commutativity", "proxy", "options", "total_seconds")
-        report["diagnostics"] = _jsonable({k: result.diagnostics[k] for k in keep if k in result.diagnostics})
-    _write_atomic(folder / "report.json", lambda p: p.write_text(json.dumps(_jsonable(report), indent=2)))
+        report["diagnostics"] = jsonable({k: result.diagnostics[k] for k in keep if k in result.diagnostics})
+    _write_atomic(folder / "report.json", lambda p: p.write_text(json.dumps(jsonable(report), indent=2)))
     return entry
 
 
@@ -305,7 +292,7 @@ def run_batch(pairs: list[Pair], out: str | Path, workers: int = 2, scheduler: s
                     _bar(len(pairs) - len(todo) + count, len(pairs), pair.name)
     summary = {"engine": engine, "workers": n_workers, "seconds": round(time.perf_counter() - start, 3),
                "pairs": [entries[p.name] for p in pairs]}
-    _write_atomic(out / "summary.json", lambda p: p.write_text(json.dumps(_jsonable(summary), indent=2)))
+    _write_atomic(out / "summary.json", lambda p: p.write_text(json.dumps(jsonable(summary), indent=2)))
     return summary
 
 

@@ -31,6 +31,7 @@ import scipy.sparse.linalg as spla
 from scipy.sparse.csgraph import connected_components
 
 from .errors import SolverError
+from .jsonable import jsonable
 from .progress import CancelFlag, ProgressCallback, Reporter
 
 __all__ = ["eigensolve", "eigensolve_in_child", "EigenResult", "component_labels", "blas_threads", "canonicalize",
@@ -359,25 +360,13 @@ def _arpack_shift_invert(
     return evals[order], mass.normalize(evecs[:, order]), info
 
 
-def _jsonable(value):
-    if isinstance(value, dict):
-        return {str(k): _jsonable(v) for k, v in value.items()}
-    if isinstance(value, (list, tuple)):
-        return [_jsonable(v) for v in value]
-    if isinstance(value, np.ndarray):
-        return value.tolist()
-    if isinstance(value, np.generic):
-        return value.item()
-    return value if isinstance(value, (str, int, float, bool, type(None))) else str(value)
-
-
 def _eigensolve_arrays(S_data, S_indices, S_indptr, A_data, A_indices, A_indptr, n: int, k: int,
                        method: str) -> tuple[dict, dict]:
     """:func:`eigensolve` on CSR parts, for :func:`eigensolve_in_child`'s child process."""
     S = sp.csr_matrix((S_data, S_indices, S_indptr), shape=(n, n))
     A = sp.csr_matrix((A_data, A_indices, A_indptr), shape=(n, n))
     res = eigensolve(S, A, k, method=method)
-    return {"evals": res.evals, "evecs": res.evecs}, {"method": res.method, "info": _jsonable(res.info)}
+    return {"evals": res.evals, "evecs": res.evecs}, {"method": res.method, "info": jsonable(res.info)}
 
 
 def eigensolve_in_child(

@@ -30,6 +30,7 @@ from .fmap import (
     zoomout,
 )
 from .gradients import gradient_operator, orientation_operator
+from .jsonable import jsonable
 from .mesh import TetMesh, TriMesh
 from .metrics import MIRRORED_SHARE, _enclosed_volume, orientation_reversal
 from .operators import surface_mass
@@ -213,7 +214,7 @@ class MatchOptions:
 
     def to_dict(self) -> dict:
         """Every option as JSON-ready values (landmarks as a list, weights as a dict)."""
-        return {f.name: _jsonable(getattr(self, f.name)) for f in fields(self)}
+        return {f.name: jsonable(getattr(self, f.name)) for f in fields(self)}
 
     def validated(self) -> MatchOptions:
         """Check every option's type and range; return a copy with ``landmarks`` as an (m, 2) int array
@@ -1162,11 +1163,3 @@ def _orientation_ops(mesh: TriMesh | TetMesh, lbo: Basis, descr: np.ndarray, k: 
         return [orientation_operator(mesh, phi, descr[:, j], descr[:, (j + half) % descr.shape[1]], grads)
                 for j in range(descr.shape[1])]
     return [orientation_operator(mesh, phi, descr[:, j], None, grads) for j in range(descr.shape[1])]
-
-
-def _jsonable(value):
-    if isinstance(value, np.ndarray):
-        return value.tolist()
-    if isinstance(value, FmapEnergyWeights):
-        return {f.name: getattr(value, f.name) for f in fields(value)}
-    return value

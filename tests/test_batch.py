@@ -80,3 +80,18 @@ def test_pairs_file_errors(tmp_path, text, message):
         read_pairs(path)
     with pytest.raises(VolFMapsError, match="does not exist"):
         read_pairs(tmp_path / "missing.csv")
+
+
+def test_jsonable_makes_reports_json_ready():
+    import json
+
+    from core.fmap import FmapEnergyWeights
+    from core.jsonable import jsonable
+
+    value = {"a": np.float32(1.5), "b": (np.arange(2), [np.int64(3)]), 3: float("nan"), "w": FmapEnergyWeights(),
+             "obj": object}
+    out = jsonable(value)
+    assert out["a"] == 1.5 and out["b"] == [[0, 1], [3]] and out["3"] is None
+    assert out["w"] == {f: getattr(FmapEnergyWeights(), f) for f in out["w"]} and len(out["w"]) >= 3
+    assert isinstance(out["obj"], str)
+    json.dumps(out, allow_nan=False)  # strict JSON
