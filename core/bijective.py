@@ -49,6 +49,8 @@ def assignment_map(
     phi2: np.ndarray,
     features1: np.ndarray | None = None,
     features2: np.ndarray | None = None,
+    child_process: bool = False,
+    report: Reporter | None = None,
 ) -> np.ndarray:
     """One-to-one point map of a functional map: a linear assignment in the spectral embedding.
 
@@ -61,6 +63,11 @@ def assignment_map(
     features1, features2 : (n1, d), (n2, d) float ndarrays, optional
         Corresponding functions appended to both embeddings (landmark constraints), as in
         :func:`core.pointmap.fmap_to_pointmap`.
+    child_process : bool
+        Solve in a child process (:mod:`core.child_process`): SciPy's solver cannot be interrupted (6-10 s
+        at 6,890 vertices), so a cancel then ends the child within 0.1 s instead of waiting for it.
+    report : Reporter, optional
+        Its cancel flag is honoured before the solve and, with ``child_process``, during it.
 
     Returns
     -------
@@ -76,6 +83,20 @@ def assignment_map(
             "working_vertices, or set bijective_iterations=0"
         )
     queries, points = spectral_embeddings(C_12, phi1, phi2, features1, features2)
+    report = report or Reporter(None, None)
+    report.check()
+    if not child_process:
+        return _assign(queries, points)
+    from .child_process import call_in_child
+
+    out, _ = call_in_child("bijective", "_assignment_arrays", {"queries": queries, "points": points}, {}, report,
+                           "the one-to-one map")
+    return out["p2p"]
+
+
+def _assign(queries: np.ndarray, points: np.ndarray) -> np.ndarray:
+    """The assignment of :func:`assignment_map` between two embeddings, (n2, d) queries and (n1, d) points."""
+    n1, n2 = len(points), len(queries)
     cost = cdist(queries, points, "sqeuclidean")
     p2p = np.empty(n2, dtype=np.int64)
     if n2 == n1:  # reduced costs, same optimum: SciPy's solver is 15% faster on them (FAUST: 6.5 -> 5.5 s)
@@ -89,6 +110,11 @@ def assignment_map(
         p2p[:] = np.argmin(cost, axis=1)
         p2p[targets] = sources
     return p2p
+
+
+def _assignment_arrays(queries: np.ndarray, points: np.ndarray) -> tuple[dict, dict]:
+    """:func:`_assign` for :func:`assignment_map`'s child process."""
+    return {"p2p": _assign(queries, points)}, {}
 
 
 def inverse_map(p2p_21: np.ndarray, n1: int, fallback_12: np.ndarray) -> np.ndarray:
@@ -123,6 +149,7 @@ def bijective_refine(
     cancel: CancelFlag = None,
     tolerance: float = 0.0,
     unstable: tuple[float, float] | None = None,
+    child_process: bool = False,
 ) -> tuple[np.ndarray, np.ndarray | None, list[float]]:
     """Alternate one-to-one point maps and functional maps fitted to them, at the size of ``C_12``.
 
@@ -140,7 +167,7 @@ def bijective_refine(
     features1, features2 : optional
         See :func:`assignment_map`.
     progress, cancel
-        See :mod:`core.progress`; cancel is checked between assignments.
+        See :mod:`core.progress`; cancel is checked between assignments (during them too with ``child_process``).
     tolerance : float
         Stop early once an assignment changes the images of fewer than this share of target vertices
         (0: run every iteration).
@@ -149,6 +176,9 @@ def bijective_refine(
         nearest-neighbour map, or a later one more than ``later`` of the previous assignment. Such a map is
         far from any one-to-one map and does not settle: on TOSCA cat -> lion (automatic) the rounds kept
         changing 71-93% of the images, the error rose from 0.197 to 0.249 and each round took 36 s.
+    child_process : bool
+        Solve each assignment in a child process (see :func:`assignment_map`), so a cancel is honoured
+        within 0.1 s and not only between assignments.
 
     Returns
     -------
@@ -170,7 +200,7 @@ def bijective_refine(
     changed: list[float] = []
     for it in range(int(iterations)):
         report(it / int(iterations), f"one-to-one map {it + 1}/{iterations}")
-        p2p = assignment_map(C, phi1, phi2, features1, features2)
+        p2p = assignment_map(C, phi1, phi2, features1, features2, child_process, report)
         changed.append(float(np.mean(p2p != previous)))
         if unstable is not None and changed[-1] > unstable[0 if it == 0 else 1]:
             return np.array(C_12, dtype=np.float64), None, changed

@@ -160,10 +160,12 @@ class MatchOptions:
         the truth and it made maps worse (FAUST_r 0.0125 -> 0.0356, TOSCA dog on proxies 0.0245 ->
         0.0501; ``docs/matching.md``).
     child_processes : bool
-        Solve the eigenbases in child processes of the same Python, both shapes at once (default True):
+        Solve the eigenbases (both shapes at once) and the one-to-one assignments in child processes of the
+        same Python (default True):
         a crash in the native solvers becomes a :class:`core.ChildProcessFailed` instead of
-        ending the process (in Blender, the artist's session), a cancel ends them within 0.1 s, and the two
-        solves use both cores. False solves them here, one after the other. fTetWild always runs in a child.
+        ending the process (in Blender, the artist's session), a cancel ends them within 0.1 s (an assignment
+        in process runs 6-10 s at 6,890 vertices before a cancel is seen), and the two eigen-solves use both
+        cores. False solves them here, one after the other. fTetWild always runs in a child.
     fit_map_size : bool
         When the meshes have fewer vertices than ``k_final`` needs: lower ``k_final`` (and ``k_init``) to what
         they allow and say so in ``diagnostics["map_size_lowered"]`` (the add-on's choice), instead of
@@ -683,7 +685,8 @@ def _refine_one_to_one(result: MatchResult, options: MatchOptions, report: Repor
     feats = [f if f is None or e is None else e.interpolate(f) for f, e in zip(feats, embeddings)]
     weights = np.asarray(surface_mass(surfaces[1].vertices, surfaces[1].faces).diagonal())
     C, surface_map, changed = bijective_refine(result.C, phi[0], phi[1], weights, iterations,
-                                               feats[0], feats[1], report, tolerance=0.005, unstable=(0.8, 0.5))
+                                               feats[0], feats[1], report, tolerance=0.005, unstable=(0.8, 0.5),
+                                               child_process=options.child_processes)
     seconds = round(time.perf_counter() - start, 4)
     d = result.diagnostics
     d["timings"]["one_to_one"] = seconds

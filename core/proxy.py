@@ -20,8 +20,8 @@ from .errors import VolFMapsError
 from .mesh import TriMesh
 from .tetrahedralize import SurfaceEmbedding, SurfaceLocator
 
-__all__ = ["Proxy", "compose", "decimate", "embed_on_tets", "make_proxies", "lift_vertex_map", "proxy_landmarks",
-           "relax_on"]
+__all__ = ["MAX_CARRIED_FOLDED", "Proxy", "carry_proxy", "compose", "decimate", "embed_on_tets", "make_proxies",
+           "lift_vertex_map", "proxy_landmarks", "relax_on"]
 
 
 @dataclass
@@ -168,6 +168,43 @@ def compose(outer: SurfaceEmbedding, inner: SurfaceEmbedding | None) -> SurfaceE
                             distance=outer.distance, n_tet_vertices=inner.n_tet_vertices)
 
 
+#: A proxy carried to another pose (:func:`carry_proxy`) is used while at most this share of its faces folds
+#: against the pose's surface. FAUST 089 -> 090 subdivided twice: 0.6% (the source's own proxy 0.4%, an
+#: independent decimation of the target 0.7%).
+MAX_CARRIED_FOLDED = 0.02
+
+
+def _unit_normals(vertices: np.ndarray, faces: np.ndarray) -> np.ndarray:
+    n = np.cross(vertices[faces[:, 1]] - vertices[faces[:, 0]], vertices[faces[:, 2]] - vertices[faces[:, 0]])
+    return n / np.maximum(np.linalg.norm(n, axis=1, keepdims=True), 1e-300)
+
+
+def carry_proxy(proxy: TriMesh, surface: TriMesh, pose: TriMesh) -> tuple[TriMesh, float]:
+    """``surface``'s proxy moved to ``pose``, another shape with ``surface``'s faces: each proxy vertex keeps
+    its face and barycentric weights.
+
+    Parameters
+    ----------
+    proxy : TriMesh
+        Near ``surface`` (its decimation).
+    surface, pose : TriMesh
+        The same faces; different vertex positions.
+
+    Returns
+    -------
+    carried : TriMesh
+        ``proxy``'s faces, vertices on ``pose``.
+    folded : float
+        Share of the carried faces whose normal points against ``pose``'s at their centroid.
+    """
+    face, weights, _ = _locate(proxy.vertices, surface)
+    carried = TriMesh(np.einsum("mk,mkd->md", weights, pose.vertices[surface.faces[face]]), proxy.faces)
+    centroid_face, _, _ = _locate(proxy.vertices[proxy.faces].mean(axis=1), surface)
+    facing = np.einsum("ij,ij->i", _unit_normals(carried.vertices, carried.faces),
+                       _unit_normals(pose.vertices, pose.faces)[centroid_face])
+    return carried, float(np.mean(facing < 0))
+
+
 def make_proxies(source: TriMesh, target: TriMesh, working_vertices: int, same_numbering: bool = False
                  ) -> tuple[Proxy, Proxy]:
     """Proxies of the two inputs; an input at or below ``working_vertices`` is its own (cleaned) proxy.
@@ -178,8 +215,11 @@ def make_proxies(source: TriMesh, target: TriMesh, working_vertices: int, same_n
     working_vertices : int
         About how many vertices a proxy has.
     same_numbering : bool
-        The inputs share one vertex numbering and connectivity (``correspondence="identity"``): the
-        target's proxy replays the source's collapses, so the proxies share one numbering too.
+        ``correspondence="identity"``: the inputs must share one vertex numbering and connectivity.
+
+    Inputs that share one mesh (same vertex count and faces) get proxies that share one mesh
+    (:func:`carry_proxy`), unless the carried proxy folds (:data:`MAX_CARRIED_FOLDED`; never for identity).
+    Replaying the source's collapses on the target instead folded 17-21% of its proxy's faces.
 
     Returns
     -------
@@ -193,17 +233,16 @@ def make_proxies(source: TriMesh, target: TriMesh, working_vertices: int, same_n
     shared = source.n_vertices == target.n_vertices and np.array_equal(source.faces, target.faces)
     if same_numbering and not shared:
         raise VolFMapsError("correspondence='identity' needs the same vertices and faces on both shapes")
-    # only for identity: collapses chosen on the source and replayed on another pose can fold the target's proxy
-    # (FAUST 090 subdivided twice: fTetWild then ran past its time limit on it)
-    if same_numbering and max(source.n_vertices, target.n_vertices) > working_vertices:
-        p0, collapses = decimate(source, working_vertices)
-        p1, _ = decimate(target, working_vertices, collapses)
-        p0, p1 = relax_on(p0, source), relax_on(p1, target)
-        if p0.n_vertices != p1.n_vertices or not np.array_equal(p0.faces, p1.faces):
-            raise VolFMapsError("the two shapes decimate differently: match them at full resolution "
-                                "(options.working_vertices=None)")
-        surfaces = [p0, p1]  # not re-cleaned: cleaning could renumber one and not the other
-    else:
+    big = max(source.n_vertices, target.n_vertices) > working_vertices
+    surfaces = None
+    if shared and big:
+        # one mesh in two poses (a fitted template): the target's proxy is the source's, carried through the
+        # shared faces, so the proxies share one mesh too and sample the body alike, as the inputs do
+        p0 = clean(relax_on(decimate(clean(source), working_vertices)[0], source))
+        p1, folded = carry_proxy(p0, source, target)
+        if same_numbering or folded <= MAX_CARRIED_FOLDED:
+            surfaces = [p0, p1]  # not re-cleaned: cleaning could renumber one and not the other
+    if surfaces is None:
         # welded and free of junk first: the decimation cannot join the pieces of a mesh split at its seams
         surfaces = [clean(relax_on(decimate(clean(m), working_vertices)[0], m)) if m.n_vertices > working_vertices
                     else clean(m) for m in (source, target)]

@@ -63,3 +63,19 @@ def test_match_is_the_same_with_and_without_child_processes():
     np.testing.assert_array_equal(maps[0].surface_map, maps[1].surface_map)
     with pytest.raises(Exception, match="child_processes must be True or False"):
         MatchOptions(child_processes="yes").validated()
+
+
+def test_a_one_to_one_assignment_in_the_child_is_the_same_and_cancels_at_once():
+    from core.bijective import assignment_map
+
+    rng = np.random.default_rng(3)
+    phi1, phi2 = rng.normal(size=(300, 10)), rng.normal(size=(300, 10))
+    np.testing.assert_array_equal(assignment_map(np.eye(10), phi1, phi2, child_process=True),
+                                  assignment_map(np.eye(10), phi1, phi2))
+    big1, big2 = rng.normal(size=(5000, 40)), rng.normal(size=(5000, 40))  # a solve of several seconds
+    cancel = threading.Event()
+    threading.Timer(1.0, cancel.set).start()
+    start = time.perf_counter()
+    with pytest.raises(Cancelled):
+        assignment_map(np.eye(40), big1, big2, child_process=True, report=Reporter(None, cancel))
+    assert time.perf_counter() - start < 2.5

@@ -48,8 +48,8 @@ def test_decimated_proxy_is_on_the_input_and_well_shaped():
 
 
 def test_lifting_a_proxy_identity_gives_the_identity(pair):
-    """Two shapes with one numbering get proxies with one numbering (replayed collapses); the proxy identity
-    lifts to a map within about one proxy edge of the identity."""
+    """Two shapes with one numbering get proxies with one numbering (the source's proxy carried through the
+    shared faces); the proxy identity lifts to a map within about one proxy edge of the identity."""
     source, target = pair
     proxies = make_proxies(source, target, 2000, same_numbering=True)
     assert np.array_equal(proxies[0].surface.faces, proxies[1].surface.faces)
@@ -58,6 +58,26 @@ def test_lifting_a_proxy_identity_gives_the_identity(pair):
     edge = np.linalg.norm(np.diff(proxies[0].surface.vertices[proxies[0].surface.faces[:, :2]], axis=1), axis=2)
     assert err.mean() < 0.3 * edge.mean()
     assert np.median(err) < 0.05 * edge.mean()
+
+
+def test_shapes_sharing_a_mesh_get_proxies_sharing_a_mesh(pair, monkeypatch):
+    """Without being told the correspondence: the target's proxy is the source's carried to the target's pose
+    (so the one-to-one refinement runs on them), it lies on the target and folds no more than an independent
+    decimation; a "pose" that would fold it gets an independent proxy instead."""
+    from core.pipeline import shared_mesh
+    from core.proxy import MAX_CARRIED_FOLDED, carry_proxy
+    from core.tetrahedralize import locate_on_surface
+
+    source, target = pair
+    proxies = make_proxies(source, target, 2000)
+    assert shared_mesh(proxies[0].surface, proxies[1].surface)
+    assert locate_on_surface(proxies[1].surface.vertices, target)[2].max() < 1e-9
+    _, folded = carry_proxy(proxies[0].surface, source, target)
+    assert folded < 0.005
+    scrambled = core.TriMesh(target.vertices[np.random.default_rng(0).permutation(target.n_vertices)], target.faces)
+    assert carry_proxy(proxies[0].surface, source, scrambled)[1] > MAX_CARRIED_FOLDED
+    monkeypatch.setattr(core.proxy, "MAX_CARRIED_FOLDED", -1.0)  # as if it folded: decimated on its own
+    assert not shared_mesh(*(p.surface for p in make_proxies(source, target, 2000)))
 
 
 def test_match_on_proxies_is_as_accurate_as_full_resolution(pair):
@@ -72,6 +92,7 @@ def test_match_on_proxies_is_as_accurate_as_full_resolution(pair):
     assert proxy.surface_map.shape == (target.n_vertices,)
     assert proxy.source_surface_map.shape == (source.n_vertices,)
     assert proxy.diagnostics["proxy"]["source_vertices"] < 2500
+    assert proxy.diagnostics["one_to_one"]["iterations"] > 0  # the proxies share one mesh, as the inputs do
 
     def error(r):
         return np.linalg.norm(source.vertices[r.surface_map] - source.vertices, axis=1).mean()
