@@ -49,6 +49,10 @@ def _simplifier():
     return fast_simplification
 
 
+#: Further decimation passes when one pass stops far above the target vertex count.
+MAX_EXTRA_PASSES = 3
+
+
 def decimate(surface: TriMesh, target_vertices: int, collapses: np.ndarray | None = None
              ) -> tuple[TriMesh, np.ndarray]:
     """Quadric-error decimation of ``surface`` to about ``target_vertices`` vertices.
@@ -65,7 +69,8 @@ def decimate(surface: TriMesh, target_vertices: int, collapses: np.ndarray | Non
     -------
     proxy : TriMesh
     collapses : (c, 2) int ndarray
-        The collapses made, for replaying on a mesh with the same connectivity.
+        The collapses made, for replaying on a mesh with the same connectivity; empty when the decimation
+        needed more than one pass (very dense inputs).
     """
     fs = _simplifier()
     if fs is None:
@@ -76,6 +81,17 @@ def decimate(surface: TriMesh, target_vertices: int, collapses: np.ndarray | Non
         # a closed triangle mesh has about twice as many faces as vertices
         target_faces = int(min(len(faces), max(8, 2 * int(target_vertices))))
         v, f, collapses = fs.simplify(points, faces, target_count=target_faces, return_collapses=True)
+        for _ in range(MAX_EXTRA_PASSES):
+            # one pass can stop far above the target (FAUST subdivided four times, 1.76M vertices: 111,582
+            # vertices left for a target of 8,000); a pass on what it left goes the rest of the way
+            if len(v) <= 1.5 * target_vertices or len(f) <= target_faces:
+                break
+            before = len(v)
+            v, f = fs.simplify(np.array(v, dtype=np.float64, order="C"), np.array(f, dtype=np.int32, order="C"),
+                               target_count=target_faces)
+            collapses = np.zeros((0, 2), dtype=np.int64)  # several passes cannot be replayed as one
+            if len(v) > 0.9 * before:
+                break
     else:
         v, f, _ = fs.replay_simplification(points, faces, np.asarray(collapses, dtype=np.int32))
     v = np.asarray(v, dtype=np.float64)
@@ -124,6 +140,24 @@ def relax_on(proxy: TriMesh, surface: TriMesh, iterations: int = 6) -> TriMesh:
         face, weights, _ = _locate(v + step, on_input)
         v = np.einsum("mk,mkd->md", weights, surface.vertices[surface.faces[face]])
     return TriMesh(v, f)
+
+
+#: Share of proxy faces with a shape quality below 0.1 above which the proxy is relaxed
+#: :data:`EXTRA_RELAX_ITERATIONS` more steps. FAUST subdivided twice: 30 of 16k faces after the first six steps
+#: (no extra steps); four times (1.76M vertices, decimated in two passes): 2,116, and after 20 more steps 944,
+#: which cut a 50-eigenpair solve on the proxy from 231 s to 35 s.
+MAX_SLIVER_SHARE = 0.01
+EXTRA_RELAX_ITERATIONS = 20
+
+
+def sliver_share(mesh: TriMesh, quality: float = 0.1) -> float:
+    """Share of ``mesh``'s faces whose shape quality (1 for an equilateral triangle, 0 for a degenerate one) is
+    below ``quality``."""
+    v, f = mesh.vertices, mesh.faces
+    squared_edges = (np.linalg.norm(v[f[:, [1, 2, 0]]] - v[f], axis=2) ** 2).sum(axis=1)
+    area = np.linalg.norm(np.cross(v[f[:, 1]] - v[f[:, 0]], v[f[:, 2]] - v[f[:, 0]]), axis=1) / 2
+    shape = 4 * np.sqrt(3) * area / np.maximum(squared_edges, 1e-300)
+    return float(np.mean(shape < quality)) if len(f) else 0.0
 
 
 def _locate(points: np.ndarray, surface: TriMesh | SurfaceLocator, candidates: int = 4
@@ -234,17 +268,24 @@ def make_proxies(source: TriMesh, target: TriMesh, working_vertices: int, same_n
     if same_numbering and not shared:
         raise VolFMapsError("correspondence='identity' needs the same vertices and faces on both shapes")
     big = max(source.n_vertices, target.n_vertices) > working_vertices
+
+    def relaxed(proxy: TriMesh, surface: TriMesh) -> TriMesh:
+        proxy = relax_on(proxy, surface)
+        if sliver_share(proxy) > MAX_SLIVER_SHARE:  # a very dense input's proxy needs more steps
+            proxy = relax_on(proxy, surface, EXTRA_RELAX_ITERATIONS)
+        return proxy
+
     surfaces = None
     if shared and big:
         # one mesh in two poses (a fitted template): the target's proxy is the source's, carried through the
         # shared faces, so the proxies share one mesh too and sample the body alike, as the inputs do
-        p0 = clean(relax_on(decimate(clean(source), working_vertices)[0], source))
+        p0 = clean(relaxed(decimate(clean(source), working_vertices)[0], source))
         p1, folded = carry_proxy(p0, source, target)
         if same_numbering or folded <= MAX_CARRIED_FOLDED:
             surfaces = [p0, p1]  # not re-cleaned: cleaning could renumber one and not the other
     if surfaces is None:
         # welded and free of junk first: the decimation cannot join the pieces of a mesh split at its seams
-        surfaces = [clean(relax_on(decimate(clean(m), working_vertices)[0], m)) if m.n_vertices > working_vertices
+        surfaces = [clean(relaxed(decimate(clean(m), working_vertices)[0], m)) if m.n_vertices > working_vertices
                     else clean(m) for m in (source, target)]
     return tuple(Proxy(p, _embed(m, p)) for m, p in zip((source, target), surfaces))
 

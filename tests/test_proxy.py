@@ -43,6 +43,9 @@ def test_decimated_proxy_is_on_the_input_and_well_shaped():
     relaxed = relax_on(raw, dense)
     assert _shape_quality(relaxed).min() > 10 * _shape_quality(raw).min()
     assert (_shape_quality(relaxed) < 0.1).mean() < 0.01
+    from core.proxy import sliver_share
+    assert sliver_share(relaxed) == pytest.approx((_shape_quality(relaxed) < 0.1).mean())
+    assert sliver_share(raw) > sliver_share(relaxed)
     from core.tetrahedralize import locate_on_surface
     assert locate_on_surface(relaxed.vertices, dense)[2].max() < 1e-9
 
