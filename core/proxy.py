@@ -208,11 +208,6 @@ def compose(outer: SurfaceEmbedding, inner: SurfaceEmbedding | None) -> SurfaceE
 MAX_CARRIED_FOLDED = 0.02
 
 
-def _unit_normals(vertices: np.ndarray, faces: np.ndarray) -> np.ndarray:
-    n = np.cross(vertices[faces[:, 1]] - vertices[faces[:, 0]], vertices[faces[:, 2]] - vertices[faces[:, 0]])
-    return n / np.maximum(np.linalg.norm(n, axis=1, keepdims=True), 1e-300)
-
-
 def carry_proxy(proxy: TriMesh, surface: TriMesh, pose: TriMesh) -> tuple[TriMesh, float]:
     """``surface``'s proxy moved to ``pose``, another shape with ``surface``'s faces: each proxy vertex keeps
     its face and barycentric weights.
@@ -231,11 +226,14 @@ def carry_proxy(proxy: TriMesh, surface: TriMesh, pose: TriMesh) -> tuple[TriMes
     folded : float
         Share of the carried faces whose normal points against ``pose``'s at their centroid.
     """
-    face, weights, _ = _locate(proxy.vertices, surface)
+    from .placement import _face_normals
+
+    on_surface = SurfaceLocator(surface, 4)  # built once: the surface may have millions of vertices
+    face, weights, _ = _locate(proxy.vertices, on_surface)
     carried = TriMesh(np.einsum("mk,mkd->md", weights, pose.vertices[surface.faces[face]]), proxy.faces)
-    centroid_face, _, _ = _locate(proxy.vertices[proxy.faces].mean(axis=1), surface)
-    facing = np.einsum("ij,ij->i", _unit_normals(carried.vertices, carried.faces),
-                       _unit_normals(pose.vertices, pose.faces)[centroid_face])
+    centroid_face, _, _ = _locate(proxy.vertices[proxy.faces].mean(axis=1), on_surface)
+    facing = np.einsum("ij,ij->i", _face_normals(carried.vertices, carried.faces),
+                       _face_normals(pose.vertices, pose.faces)[centroid_face])
     return carried, float(np.mean(facing < 0))
 
 
@@ -259,12 +257,12 @@ def make_proxies(source: TriMesh, target: TriMesh, working_vertices: int, same_n
     -------
     source_proxy, target_proxy : Proxy
     """
-    from .pipeline import surface_domain
+    from .pipeline import shared_mesh, surface_domain
 
     def clean(mesh: TriMesh) -> TriMesh:
         return surface_domain(mesh)[0]
 
-    shared = source.n_vertices == target.n_vertices and np.array_equal(source.faces, target.faces)
+    shared = shared_mesh(source, target)
     if same_numbering and not shared:
         raise VolFMapsError("correspondence='identity' needs the same vertices and faces on both shapes")
     big = max(source.n_vertices, target.n_vertices) > working_vertices
