@@ -92,9 +92,15 @@ def component_labels(S: sp.spmatrix) -> tuple[int, np.ndarray]:
 
 
 def _default_sigma(S: sp.spmatrix, A: sp.spmatrix) -> float:
-    """A negative shift, small against the spectrum, so ``S - sigma A`` is positive definite."""
+    """A negative shift, small against the spectrum, so ``S - sigma A`` is positive definite.
+
+    Scaled by the median of ``S_ii / A_ii`` (the order of the mesh's largest eigenvalues), not its maximum: one
+    sliver's vertex has a huge ratio, and a shift at -1e-5 times that lies hundreds of wanted eigenvalues away
+    (a decimated 8k-vertex proxy: sigma -286,000 against lambda_200 = 1,305; 5,840 solves and 38 s for 200
+    eigenpairs, against 503 solves and 2.2 s with the median).
+    """
     ratio = S.diagonal() / np.maximum(A.diagonal(), 1e-300)
-    return -1e-5 * float(np.max(ratio))
+    return -1e-5 * float(np.median(ratio))
 
 
 def _symmetric_lu(M: sp.spmatrix):
@@ -314,6 +320,27 @@ def eigensolve(
     return EigenResult(np.ascontiguousarray(evals), np.ascontiguousarray(evecs), method, info)
 
 
+def _count_below(S: sp.csr_matrix, A: sp.spmatrix, mu: float) -> int | None:
+    """How many eigenvalues of ``S phi = lambda A phi`` lie below ``mu`` (Sylvester's law of inertia).
+
+    The symmetric, unpivoted factorisation of ``S - mu A`` is ``L D L^T`` up to a symmetric permutation, and the
+    number of negative pivots in ``D`` is the number of eigenvalues below ``mu``. None when the factorisation
+    pivoted (its pivots then do not count eigenvalues) or failed.
+    """
+    try:
+        lu = spla.splu(sp.csc_matrix(S - mu * A), permc_spec="MMD_AT_PLUS_A", diag_pivot_thresh=0.0,
+                       options={"SymmetricMode": True})
+    except RuntimeError:
+        return None
+    if not np.array_equal(lu.perm_r, lu.perm_c):
+        return None
+    return int(np.sum(lu.U.diagonal() < 0))
+
+
+#: Rounds of deflated solves when the inertia count shows that Lanczos missed eigenvalues.
+MAX_DEFLATION_ROUNDS = 3
+
+
 def _arpack_shift_invert(
     S: sp.csr_matrix,
     mass: _MassOps,
@@ -330,34 +357,62 @@ def _arpack_shift_invert(
     ``S - sigma A`` is SuperLU in symmetric mode with a minimum-degree ordering of ``A + A^T``
     (less than half the fill of scipy's default COLAMD on tet meshes, so factorising and every
     solve are faster), and the start vector is seeded.
+
+    Lanczos can miss a copy of a multiple eigenvalue (a symmetric shape's: on an icosphere with 2,562 vertices,
+    one of the seven l = 3 eigenvalues, depending on the shift), and then returns the next eigenvalue
+    instead. So the result is checked: the inertia of ``S - mu A`` just above the k-th eigenvalue found
+    counts the eigenvalues below it (:func:`_count_below`); while some are missing, ARPACK runs again on the
+    operator deflated of the eigenvectors found, and the k smallest of all are kept.
     """
     n = S.shape[0]
     report(0.02, "factorising S - sigma*A")
     lu = _symmetric_lu(S - sigma * mass.A)
     report(0.2, "Lanczos iterations")
     calls = [0]
+    found = np.zeros((n, 0))
 
     def solve(x: np.ndarray) -> np.ndarray:
         calls[0] += 1
         if calls[0] % 64 == 0:
             report.check()
-        return lu.solve(x)
+        y = lu.solve(x)
+        if found.shape[1]:  # deflated: the A-orthogonal complement of the eigenvectors already found
+            y = y - found @ (found.T @ mass.apply(y[:, None])[:, 0])
+        return y
 
-    op = spla.LinearOperator((n, n), matvec=solve, dtype=np.float64)
-    v0 = np.random.default_rng(seed).standard_normal(n)
-    try:
-        evals, evecs = spla.eigsh(
-            S, k, M=mass.A, sigma=sigma, which="LM", OPinv=op, v0=v0,
-            tol=tol * 1e-3, maxiter=max(max_cycles, 1) * n,
-        )
-    except spla.ArpackNoConvergence as exc:
-        raise SolverError(
-            f"the eigen-solver did not converge ({exc}); the mesh may have very badly shaped "
-            "elements: re-tetrahedralise with a finer preset, or ask for fewer eigenpairs"
-        ) from None
-    info = {"solves": calls[0], "fill": int(lu.L.nnz + lu.U.nnz)}
+    def arpack(count: int, start: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        op = spla.LinearOperator((n, n), matvec=solve, dtype=np.float64)
+        try:
+            return spla.eigsh(S, count, M=mass.A, sigma=sigma, which="LM", OPinv=op, v0=start,
+                              tol=tol * 1e-3, maxiter=max(max_cycles, 1) * n)
+        except spla.ArpackNoConvergence as exc:
+            raise SolverError(
+                f"the eigen-solver did not converge ({exc}); the mesh may have very badly shaped "
+                "elements: re-tetrahedralise with a finer preset, or ask for fewer eigenpairs"
+            ) from None
+
+    rng = np.random.default_rng(seed)
+    evals, evecs = arpack(k, rng.standard_normal(n))
     order = np.argsort(evals)
-    return evals[order], mass.normalize(evecs[:, order]), info
+    evals, evecs = evals[order], mass.normalize(evecs[:, order])
+    rounds = 0
+    for _ in range(MAX_DEFLATION_ROUNDS):
+        mu = evals[-1] + 1e-7 * max(abs(evals[-1]), abs(sigma))
+        below = _count_below(S, mass.A, mu)
+        missing = 0 if below is None else below - int(np.sum(evals < mu))
+        if missing <= 0 or k + missing >= n:
+            break
+        rounds += 1
+        report(0.9, f"Lanczos missed {missing} eigenvalue(s); deflated solve")
+        found = evecs
+        more_vals, more_vecs = arpack(min(missing + 2, n - k - 1), rng.standard_normal(n))
+        found = np.zeros((n, 0))
+        evals = np.concatenate([evals, more_vals])
+        evecs = np.column_stack([evecs, mass.normalize(more_vecs)])
+        order = np.argsort(evals, kind="stable")[:k]
+        evals, evecs = evals[order], evecs[:, order]
+    info = {"solves": calls[0], "fill": int(lu.L.nnz + lu.U.nnz), "deflated_rounds": rounds}
+    return evals, evecs, info
 
 
 def _eigensolve_arrays(S_data, S_indices, S_indptr, A_data, A_indices, A_indptr, n: int, k: int,

@@ -130,6 +130,17 @@ def test_unit_sphere_surface_spectrum():
     assert np.allclose(evals[1:], exact[1:], rtol=0.01)
 
 
+def test_eigenvalues_lanczos_misses_are_found_by_the_inertia_check():
+    # with this shift ARPACK alone returns six of the seven l = 3 eigenvalues and then an l = 4 one
+    S, A = laplacian(icosphere(4))
+    res = eigensolve(S, A, 16, sigma=-0.1)
+    assert res.info["deflated_rounds"] >= 1
+    exact = np.repeat([0, 2, 6, 12], [1, 3, 5, 7])
+    assert np.allclose(res.evals[1:], exact[1:], rtol=0.01)
+    dense = eigensolve(S, A, 16, method="dense").evals
+    assert np.allclose(res.evals, dense, rtol=1e-8, atol=1e-10)
+
+
 def test_faust_surface_eigenvalues():
     mesh = read_mesh(data_file("surface/faust/tr_reg_089.off"))
     assert isinstance(mesh, TriMesh)
