@@ -21,7 +21,7 @@ from .mesh import TriMesh
 from .tetrahedralize import SurfaceEmbedding, SurfaceLocator
 
 __all__ = ["MAX_CARRIED_FOLDED", "Proxy", "carry_proxy", "compose", "decimate", "embed_on_tets", "make_proxies",
-           "lift_vertex_map", "proxy_landmarks", "relax_on"]
+           "lift_vertex_map", "proxy_landmarks", "relax_on", "remesh_on"]
 
 
 @dataclass
@@ -142,12 +142,40 @@ def relax_on(proxy: TriMesh, surface: TriMesh, iterations: int = 6) -> TriMesh:
     return TriMesh(v, f)
 
 
-#: Share of proxy faces with a shape quality below 0.1 above which the proxy is relaxed
-#: :data:`EXTRA_RELAX_ITERATIONS` more steps. FAUST subdivided twice: 30 of 16k faces after the first six steps
-#: (no extra steps); four times (1.76M vertices, decimated in two passes): 2,116, and after 20 more steps 944,
-#: which cut a 50-eigenpair solve on the proxy from 231 s to 35 s.
+#: Proxies are flipped and relaxed (:func:`remesh_on`) until at most this share of their faces has a shape
+#: quality below 0.1, for at most :data:`MAX_REMESH_ROUNDS` rounds.
 MAX_SLIVER_SHARE = 0.01
-EXTRA_RELAX_ITERATIONS = 20
+MAX_REMESH_ROUNDS = 4
+
+
+def remesh_on(proxy: TriMesh, surface: TriMesh) -> TriMesh:
+    """:func:`relax_on`; then, while more than :data:`MAX_SLIVER_SHARE` of the faces are slivers, Delaunay
+    flips (:func:`core.flips.delaunay_flips`) and :func:`relax_on` again, and flips once more at the end.
+
+    Smoothing moves vertices but cannot mend bad connectivity, and flips mend connectivity but do not move
+    vertices; a very dense input's decimation needs both. Measured (shape quality below 0.1; FAUST 089 subdivided,
+    decimated to 8,002 vertices):
+
+    ====================  =========  ======================  =====================  ==========
+    input                 decimated  six smoothing steps     26 smoothing steps     this
+    ====================  =========  ======================  =====================  ==========
+    110k (twice)          5.3%       0.19%                                          0.19% (no flips)
+    1.76M (four times)    30%        13%                     4.9%                   0.2%
+    ====================  =========  ======================  =====================  ==========
+
+    Returns
+    -------
+    TriMesh
+        New faces (the same number); vertices on ``surface``.
+    """
+    from .flips import delaunay_flips
+
+    proxy = relax_on(proxy, surface)
+    rounds = 0
+    while sliver_share(proxy) > MAX_SLIVER_SHARE and rounds < MAX_REMESH_ROUNDS:
+        proxy = relax_on(delaunay_flips(proxy)[0], surface)
+        rounds += 1
+    return delaunay_flips(proxy)[0] if rounds else proxy
 
 
 def sliver_share(mesh: TriMesh, quality: float = 0.1) -> float:
@@ -202,9 +230,9 @@ def compose(outer: SurfaceEmbedding, inner: SurfaceEmbedding | None) -> SurfaceE
                             distance=outer.distance, n_tet_vertices=inner.n_tet_vertices)
 
 
-#: A proxy carried to another pose (:func:`carry_proxy`) is used while at most this share of its faces folds
-#: against the pose's surface. FAUST 089 -> 090 subdivided twice: 0.6% (the source's own proxy 0.4%, an
-#: independent decimation of the target 0.7%).
+#: A proxy carried to another pose (:func:`carry_proxy`) is used while at most this share of its area folds
+#: against the pose's surface. FAUST 089 -> 090 subdivided twice: 0.07% (0.5% of the faces); four times: 1.4%
+#: (3.8% of the faces).
 MAX_CARRIED_FOLDED = 0.02
 
 
@@ -224,7 +252,10 @@ def carry_proxy(proxy: TriMesh, surface: TriMesh, pose: TriMesh) -> tuple[TriMes
     carried : TriMesh
         ``proxy``'s faces, vertices on ``pose``.
     folded : float
-        Share of the carried faces whose normal points against ``pose``'s at their centroid.
+        Share of the proxy's area (its faces' areas on ``surface``) whose carried normal points against
+        ``pose``'s at the face's centroid. By area, because a very dense input's proxy keeps clusters of tiny
+        faces whose normals any deformation turns: FAUST subdivided four times, 3.8% of the faces but 1.4% of
+        the area (the folded faces' median area is 2% of the median).
     """
     from .placement import _face_normals
 
@@ -234,7 +265,9 @@ def carry_proxy(proxy: TriMesh, surface: TriMesh, pose: TriMesh) -> tuple[TriMes
     centroid_face, _, _ = _locate(proxy.vertices[proxy.faces].mean(axis=1), on_surface)
     facing = np.einsum("ij,ij->i", _face_normals(carried.vertices, carried.faces),
                        _face_normals(pose.vertices, pose.faces)[centroid_face])
-    return carried, float(np.mean(facing < 0))
+    v, f = proxy.vertices, proxy.faces
+    area = np.linalg.norm(np.cross(v[f[:, 1]] - v[f[:, 0]], v[f[:, 2]] - v[f[:, 0]]), axis=1)
+    return carried, float(area[facing < 0].sum() / max(area.sum(), 1e-300))
 
 
 def make_proxies(source: TriMesh, target: TriMesh, working_vertices: int, same_numbering: bool = False
@@ -267,24 +300,24 @@ def make_proxies(source: TriMesh, target: TriMesh, working_vertices: int, same_n
         raise VolFMapsError("correspondence='identity' needs the same vertices and faces on both shapes")
     big = max(source.n_vertices, target.n_vertices) > working_vertices
 
-    def relaxed(proxy: TriMesh, surface: TriMesh) -> TriMesh:
-        proxy = relax_on(proxy, surface)
-        if sliver_share(proxy) > MAX_SLIVER_SHARE:  # a very dense input's proxy needs more steps
-            proxy = relax_on(proxy, surface, EXTRA_RELAX_ITERATIONS)
-        return proxy
+    def own_proxy(mesh: TriMesh) -> TriMesh:
+        if mesh.n_vertices <= working_vertices:
+            return clean(mesh)
+        # welded and free of junk first: the decimation cannot join the pieces of a mesh split at its seams
+        return clean(remesh_on(decimate(clean(mesh), working_vertices)[0], mesh))
 
     surfaces = None
     if shared and big:
         # one mesh in two poses (a fitted template): the target's proxy is the source's, carried through the
         # shared faces, so the proxies share one mesh too and sample the body alike, as the inputs do
-        p0 = clean(relaxed(decimate(clean(source), working_vertices)[0], source))
+        p0 = own_proxy(source)
         p1, folded = carry_proxy(p0, source, target)
         if same_numbering or folded <= MAX_CARRIED_FOLDED:
             surfaces = [p0, p1]  # not re-cleaned: cleaning could renumber one and not the other
+        else:
+            surfaces = [p0, own_proxy(target)]
     if surfaces is None:
-        # welded and free of junk first: the decimation cannot join the pieces of a mesh split at its seams
-        surfaces = [clean(relaxed(decimate(clean(m), working_vertices)[0], m)) if m.n_vertices > working_vertices
-                    else clean(m) for m in (source, target)]
+        surfaces = [own_proxy(m) for m in (source, target)]
     return tuple(Proxy(p, _embed(m, p)) for m, p in zip((source, target), surfaces))
 
 

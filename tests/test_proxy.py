@@ -50,6 +50,23 @@ def test_decimated_proxy_is_on_the_input_and_well_shaped():
     assert locate_on_surface(relaxed.vertices, dense)[2].max() < 1e-9
 
 
+def test_remeshed_proxy_of_a_very_flat_input_has_no_slivers():
+    """Subdivided four times, a sphere is flat patches of 256 triangles: smoothing alone leaves slivers (bad
+    connectivity), flips and smoothing together leave none, on the input, still a closed sphere."""
+    from core.proxy import remesh_on, sliver_share
+    from core.tetrahedralize import locate_on_surface
+
+    dense = subdivide(icosphere(2), 4)  # 40,962 vertices
+    raw, _ = decimate(dense, 1500)
+    smoothed, remeshed = relax_on(raw, dense), remesh_on(raw, dense)
+    assert sliver_share(smoothed) > 0.01
+    assert sliver_share(remeshed) == 0.0
+    assert _shape_quality(remeshed).min() > 10 * _shape_quality(smoothed).min()
+    assert len(remeshed.faces) == len(raw.faces)
+    assert remeshed.n_vertices - len(remeshed.edges()) + len(remeshed.faces) == 2
+    assert locate_on_surface(remeshed.vertices, dense)[2].max() < 1e-9
+
+
 def test_lifting_a_proxy_identity_gives_the_identity(pair):
     """Two shapes with one numbering get proxies with one numbering (the source's proxy carried through the
     shared faces); the proxy identity lifts to a map within about one proxy edge of the identity."""
