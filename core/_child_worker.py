@@ -27,6 +27,9 @@ def _import_core(core_dir: str):
 
 
 def main(argv: list[str]) -> int:
+    from _parent_watch import watch_parent  # this file's folder is first on sys.path
+
+    watch_parent()  # before anything heavy is imported: it forks
     import numpy as np
 
     core_dir, module, function, source, destination = argv[1:6]

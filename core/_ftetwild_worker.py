@@ -15,6 +15,9 @@ import types
 
 
 def main(argv: list[str]) -> int:
+    from _parent_watch import watch_parent  # this file's folder is first on sys.path
+
+    watch_parent()  # before anything heavy is imported: it forks
     import numpy as np
 
     source, destination = argv[1], argv[2]

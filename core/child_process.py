@@ -42,7 +42,8 @@ def run_worker(argv: list[str], report: Reporter, time_limit: float | None, cwd:
     TimeoutError
         After ``time_limit`` seconds (the child is killed first).
     """
-    env = dict(os.environ, PYTHONPATH=os.pathsep.join(p for p in sys.path if p))
+    # the worker ends itself if this process dies without killing it (core/_parent_watch.py)
+    env = dict(os.environ, PYTHONPATH=os.pathsep.join(p for p in sys.path if p), VOLFMAPS_PARENT_PID=str(os.getpid()))
     proc = subprocess.Popen([sys.executable, *argv], cwd=cwd, env=env, stdin=subprocess.DEVNULL,
                             stdout=subprocess.DEVNULL, stderr=subprocess.PIPE)
     started = time.perf_counter()

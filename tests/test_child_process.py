@@ -1,5 +1,6 @@
 """Native work in child processes: the same numbers, crashes and cancels become clear errors."""
 
+import sys
 import threading
 import time
 
@@ -79,3 +80,49 @@ def test_a_one_to_one_assignment_in_the_child_is_the_same_and_cancels_at_once():
     with pytest.raises(Cancelled):
         assignment_map(np.eye(40), big1, big2, child_process=True, report=Reporter(None, cancel))
     assert time.perf_counter() - start < 2.5
+
+
+@pytest.mark.skipif(not sys.platform.startswith("linux"), reason="finds the worker through /proc")
+def test_a_worker_ends_when_its_parent_is_killed(tmp_path):
+    """A parent killed without cleanup (SIGKILL, as a batch scheduler or a crash does) takes its worker with it,
+    even while the worker is inside a native call that holds the interpreter lock."""
+    import signal
+    import subprocess
+    from pathlib import Path
+
+    script = tmp_path / "parent.py"
+    script.write_text(
+        "import sys\n"
+        f"sys.path.insert(0, {str(Path(__file__).resolve().parents[1])!r})\n"
+        "import numpy as np\n"
+        "from core.bijective import assignment_map\n"
+        "rng = np.random.default_rng(0)\n"
+        "a, b = rng.normal(size=(6000, 40)), rng.normal(size=(6000, 40))\n"
+        "assignment_map(np.eye(40), a, b, child_process=True)\n")
+    parent = subprocess.Popen([sys.executable, str(script)])
+
+    def children(pid):
+        out = []
+        for path in Path(f"/proc/{pid}/task").glob("*/children"):
+            out += [int(c) for c in path.read_text().split()]
+        return out
+
+    def running(pid):
+        try:
+            return Path(f"/proc/{pid}/stat").read_text().split(")")[-1].split()[0] != "Z"
+        except FileNotFoundError:
+            return False
+
+    deadline = time.monotonic() + 60
+    while not children(parent.pid) and time.monotonic() < deadline:
+        time.sleep(0.05)
+    workers = children(parent.pid)
+    assert workers, "the parent started no worker"
+    time.sleep(1.0)  # the worker is in the assignment now
+    assert all(running(w) for w in workers)
+    parent.send_signal(signal.SIGKILL)
+    parent.wait()
+    deadline = time.monotonic() + 5
+    while any(running(w) for w in workers) and time.monotonic() < deadline:
+        time.sleep(0.05)
+    assert not any(running(w) for w in workers)
