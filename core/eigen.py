@@ -103,15 +103,16 @@ def _default_sigma(S: sp.spmatrix, A: sp.spmatrix) -> float:
     return -1e-5 * float(np.median(ratio))
 
 
+def _unpivoted_splu(M: sp.spmatrix):
+    """SuperLU with a symmetric minimum-degree ordering and no pivoting (raises RuntimeError when singular)."""
+    return spla.splu(sp.csc_matrix(M), permc_spec="MMD_AT_PLUS_A", diag_pivot_thresh=0.0,
+                     options={"SymmetricMode": True})
+
+
 def _symmetric_lu(M: sp.spmatrix):
     """SuperLU of a symmetric positive definite matrix: symmetric ordering, no pivoting."""
     try:
-        return spla.splu(
-            sp.csc_matrix(M),
-            permc_spec="MMD_AT_PLUS_A",
-            diag_pivot_thresh=0.0,
-            options={"SymmetricMode": True},
-        )
+        return _unpivoted_splu(M)
     except RuntimeError as exc:
         raise SolverError(
             f"could not factorise S - sigma*A ({exc}); the operator is singular, which means a "
@@ -328,8 +329,7 @@ def _count_below(S: sp.csr_matrix, A: sp.spmatrix, mu: float) -> int | None:
     pivoted (its pivots then do not count eigenvalues) or failed.
     """
     try:
-        lu = spla.splu(sp.csc_matrix(S - mu * A), permc_spec="MMD_AT_PLUS_A", diag_pivot_thresh=0.0,
-                       options={"SymmetricMode": True})
+        lu = _unpivoted_splu(S - mu * A)
     except RuntimeError:
         return None
     if not np.array_equal(lu.perm_r, lu.perm_c):

@@ -16,6 +16,7 @@ from __future__ import annotations
 import numpy as np
 
 from .mesh import TriMesh
+from .placement import _face_normals
 
 __all__ = ["delaunay_flips", "MIN_FLIP_COS"]
 
@@ -31,8 +32,7 @@ def _cot_at(p: np.ndarray, q: np.ndarray, r: np.ndarray) -> np.ndarray:
 
 
 def _unit_normals(v: np.ndarray, a: np.ndarray, b: np.ndarray, c: np.ndarray) -> np.ndarray:
-    x = np.cross(v[b] - v[a], v[c] - v[a])
-    return x / np.maximum(np.linalg.norm(x, axis=1, keepdims=True), 1e-300)
+    return _face_normals(v, np.column_stack([a, b, c]))
 
 
 def _interior_edges(f: np.ndarray, n: int):

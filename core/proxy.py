@@ -265,8 +265,7 @@ def carry_proxy(proxy: TriMesh, surface: TriMesh, pose: TriMesh) -> tuple[TriMes
     centroid_face, _, _ = _locate(proxy.vertices[proxy.faces].mean(axis=1), on_surface)
     facing = np.einsum("ij,ij->i", _face_normals(carried.vertices, carried.faces),
                        _face_normals(pose.vertices, pose.faces)[centroid_face])
-    v, f = proxy.vertices, proxy.faces
-    area = np.linalg.norm(np.cross(v[f[:, 1]] - v[f[:, 0]], v[f[:, 2]] - v[f[:, 0]]), axis=1)
+    area = proxy.face_areas
     return carried, float(area[facing < 0].sum() / max(area.sum(), 1e-300))
 
 
