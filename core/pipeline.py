@@ -159,6 +159,16 @@ class MatchOptions:
         100%, about 8 s per round at 6,890 vertices. Between differently meshed shapes a bijection is not
         the truth and it made maps worse (FAUST_r 0.0125 -> 0.0356, TOSCA dog on proxies 0.0245 ->
         0.0501; ``docs/matching.md``).
+    full_coverage : bool
+        Make the surface map cover the source when the two surfaces do not share one mesh (default False):
+        each source vertex is placed on the target by the precise map (:meth:`MatchResult.source_surface_points`),
+        and the target's vertices are paired one-to-one with those placed points in spatial blocks of
+        :data:`FULL_COVERAGE_BLOCK` (:func:`core.bijective.nearby_assignment`), so nearly every source vertex is
+        some target vertex's image. Measured (``docs/matching.md``; share of the source's area hit, error):
+        FAUST_r 86.6% -> 96.8% (0.0125 -> 0.0193), TOSCA dog 69.0% -> 98.1% (0.0245 -> 0.0258), horse
+        77.1% -> 98.3% (0.0164 -> 0.0177), under 1 s each. It costs accuracy because the snapped truth itself
+        covers only about 78% between differently meshed shapes; use it when a transfer from the source must
+        leave no gaps. Shapes sharing one mesh get a one-to-one map from ``bijective_iterations`` instead.
     child_processes : bool
         Solve the eigenbases (both shapes at once) and the one-to-one assignments in child processes of the
         same Python (default True):
@@ -199,6 +209,7 @@ class MatchOptions:
     retry_mirrored: bool = True
     working_vertices: int | None = 8000
     bijective_iterations: int | None = None
+    full_coverage: bool = False
     child_processes: bool = True
     fit_map_size: bool = False
 
@@ -264,7 +275,7 @@ class MatchOptions:
         if wv is not None and (isinstance(wv, bool) or not isinstance(wv, (int, np.integer)) or wv < 100):
             raise VolFMapsError(f"options.working_vertices must be None or an integer >= 100, got {wv!r}")
         for name in ("transfer_volume", "untangle", "retry_mirrored", "multi_start", "child_processes",
-                     "fit_map_size"):
+                     "full_coverage", "fit_map_size"):
             if not isinstance(getattr(self, name), (bool, np.bool_)):
                 raise VolFMapsError(f"options.{name} must be True or False, got {getattr(self, name)!r}")
         lw = self.landmark_weight
@@ -565,6 +576,7 @@ def match(
     try:
         result, options = _estimate(source, target, options, given.k_init is None, report.sub(0.0, 0.75), cache)
         _refine_one_to_one(result, options, report.sub(0.75, 0.9))
+        _cover_source(result, options, report)
         if volumes is not None:
             report(0.9, "waiting for the tetrahedralisation")
             volumes.collect_into(result)
@@ -599,7 +611,7 @@ def _match_on_proxies(source: TriMesh, target: TriMesh, given: MatchOptions, opt
     report(0.0, f"decimating to about {options.working_vertices} vertices")
     start = time.perf_counter()
     proxies = make_proxies(source, target, options.working_vertices, options.correspondence == "identity")
-    inner = replace(given, working_vertices=None)
+    inner = replace(given, working_vertices=None, full_coverage=False)  # covered at full resolution, below
     if options.landmarks is not None:
         inner = replace(inner, landmarks=proxy_landmarks(options.landmarks, proxies))
     decimated = time.perf_counter() - start
@@ -615,6 +627,8 @@ def _match_on_proxies(source: TriMesh, target: TriMesh, given: MatchOptions, opt
         r.source_embedding = compose(proxies[0].embedding, r.source_embedding)
         r.target_embedding = compose(proxies[1].embedding, r.target_embedding)
     r.source_surface, r.target_surface = source, target
+    r._precise.clear()  # the precise maps of the proxies: computed again on the inputs when asked for
+    _cover_source(r, options, report)
     if r.transferred_volume is not None and options.untangle and r.diagnostics.get("placement") == "boundary":
         placed = r.transferred_volume  # on the target's proxy: moved onto the input wherever no tet inverts
         rest_sign = np.sign(r.source_tets.signed_volumes)
@@ -706,6 +720,39 @@ def _refine_one_to_one(result: MatchResult, options: MatchOptions, report: Repor
         d["fmap_laplacian_commutativity"] = fmap_laplacian_commutativity(C[:k, :k], lbos[0].evals[:k],
                                                                          lbos[1].evals[:k])
     d["one_to_one"] = {"iterations": len(changed), "changed": [round(c, 5) for c in changed], "seconds": seconds}
+
+
+#: Spatial block size of :attr:`MatchOptions.full_coverage`'s assignment. Measured on FAUST_r, TOSCA dog and horse
+#: (coverage of the source's area, error): 500 gave 96.1-97.2%, 1,500 96.8-98.3% with the smallest error on
+#: TOSCA, 3,000 96.8-99.8% but horse 0.0261 against 0.0177 (``docs/matching.md``).
+FULL_COVERAGE_BLOCK = 1500
+
+
+def _cover_source(result: MatchResult, options: MatchOptions, report: Reporter) -> None:
+    """:attr:`MatchOptions.full_coverage`: pair the target's vertices one-to-one with the source's vertices placed
+    on the target by the precise map (:func:`core.bijective.nearby_assignment`); ``result.surface_map`` in place."""
+    from .bijective import nearby_assignment
+
+    if not options.full_coverage or options.correspondence == "identity":
+        return
+    d = result.diagnostics
+    if d.get("one_to_one", {}).get("iterations", 0) > 0:
+        d["full_coverage"] = {"skipped": "the one-to-one rounds already made the map one-to-one"}
+        return
+    report.check()
+    report(0.9, "covering the source")
+    start = time.perf_counter()
+    n_source = result.source_surface.n_vertices
+    before = len(np.unique(result.surface_map)) / n_source
+    placed = result.source_surface_points().positions(result.target_surface)
+    result.surface_map = nearby_assignment(result.target_surface.vertices, placed, FULL_COVERAGE_BLOCK)
+    result._precise.pop("target", None)
+    d["surface_orientation_reversed"] = orientation_reversal(result.surface_map, result.source_surface,
+                                                            result.target_surface)
+    d["full_coverage"] = {"source_vertices_used_before": round(before, 5),
+                          "source_vertices_used": round(len(np.unique(result.surface_map)) / n_source, 5),
+                          "seconds": round(time.perf_counter() - start, 4)}
+    d["timings"]["full_coverage"] = d["full_coverage"]["seconds"]
 
 
 def _estimate(source, target, options: MatchOptions, automatic_size: bool, report: Reporter, cache) -> tuple:

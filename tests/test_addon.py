@@ -1,5 +1,6 @@
 """The extension inside Blender (the bpy wheel): registration, operators, data written, undo, errors."""
 
+import dataclasses
 import json
 
 import numpy as np
@@ -471,6 +472,17 @@ def test_error_paths_report_and_change_nothing(scene, ext):
     s.correspondence, s.preset, s.n_eigen, s.k_final = "auto", "draft", 40, 30
     assert bpy.ops.volfmaps.match() == {"FINISHED"}
     assert json.loads(s.last_report)["main_parts_only"] is True
+
+
+def test_the_addon_defaults_are_the_cores(scene, ext):
+    """Issue 15: the add-on's defaults are core's, except ``fit_map_size`` (the add-on lowers a map size that a
+    small mesh cannot carry and says so, where core stops with an error)."""
+    core = __import__(f"{ext.__name__}.core", fromlist=["x"])
+    ours, theirs = scene.volfmaps.match_options(), core.MatchOptions()
+    differ = {f.name for f in dataclasses.fields(theirs) if getattr(ours, f.name) != getattr(theirs, f.name)}
+    assert differ == {"fit_map_size"}
+    scene.volfmaps.full_coverage = True
+    assert scene.volfmaps.match_options().full_coverage
 
 
 def test_small_meshes_get_a_map_that_fits_them(scene, ext):

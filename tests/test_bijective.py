@@ -145,3 +145,58 @@ def test_volume_map_of_a_same_connectivity_tet_pair_is_one_to_one():
         return float(np.linalg.norm(rest.vertices[p2p] - rest.vertices, axis=1).mean())
 
     assert error(r.volume_map) <= error(nearest)
+
+
+def _blob(u: np.ndarray) -> np.ndarray:
+    x, y, z = u.T
+    return u * np.column_stack([1.6 + 0.3 * np.tanh(3 * x), 1.0 + 0.25 * y**2, 0.7 + 0.2 * z])
+
+
+def test_full_coverage_covers_a_differently_sampled_source_at_little_cost():
+    """The blob on an ico sphere, and the blob deformed on the same sphere rotated (so its vertices sample other
+    points of the shape, and its faces differ): the snapped truth is each target vertex's nearest source vertex
+    on the sphere. Without ``full_coverage`` the map leaves a sixth of the source unused (83%); with it over 99%
+    is used, and the error grows by 3% (0.107 -> 0.110, on a shape about 3.8 long)."""
+    from scipy.spatial import cKDTree
+    from scipy.spatial.transform import Rotation
+
+    sphere = icosphere(4)  # 2,562 vertices
+    u1 = sphere.vertices
+    u2 = Rotation.from_rotvec([0.3, 0.5, 0.2]).apply(u1)
+    source = core.TriMesh(_blob(u1), sphere.faces)
+    bx, by, bz = _blob(u2).T
+    target = core.TriMesh(np.column_stack([bx, by + 0.25 * bx**2, bz + 0.1 * np.sin(2 * by)]), sphere.faces[::-1])
+    truth = cKDTree(u1).query(u2)[1]
+    lm_t = np.array([0, 300, 900, 1500, 2100, 2500])
+    opts = dict(correspondence="landmarks", landmarks=np.column_stack([truth[lm_t], lm_t]), transfer_volume=False,
+                n_eigen=60, k_final=40)
+    results = [match(source, target, MatchOptions(full_coverage=on, **opts)) for on in (False, True)]
+
+    def error(r):
+        return float(np.linalg.norm(_blob(u1[r.surface_map]) - _blob(u2), axis=1).mean())
+
+    used = [len(np.unique(r.surface_map)) / source.n_vertices for r in results]
+    assert used[0] < 0.9 and used[1] > 0.97
+    assert error(results[0]) < 0.15 and error(results[1]) < 1.15 * error(results[0])
+    d = results[1].diagnostics["full_coverage"]
+    assert d["source_vertices_used"] == pytest.approx(used[1], abs=1e-4)
+    assert "full_coverage" not in results[0].diagnostics
+    assert results[1].diagnostics["surface_orientation_reversed"] < 0.1
+    np.testing.assert_array_equal(results[1].source_surface_map, results[0].source_surface_map)
+    again = match(source, target, MatchOptions(full_coverage=True, **opts))
+    np.testing.assert_array_equal(again.surface_map, results[1].surface_map)
+    # matched on 1,000-vertex proxies: covered at the inputs' resolution (72% -> 99.9%, error 0.134 -> 0.123)
+    on_proxies = match(source, target, MatchOptions(full_coverage=True, working_vertices=1000, **opts))
+    assert on_proxies.diagnostics["proxy"]["source_vertices"] < 1500
+    assert len(np.unique(on_proxies.surface_map)) > 0.97 * source.n_vertices and error(on_proxies) < 0.15
+
+
+def test_full_coverage_leaves_a_one_to_one_map_alone(blob_pair):
+    source, target = blob_pair
+    lm = np.array([[0, 0], [100, 100], [300, 300], [500, 500], [640, 640]])
+    r = match(source, target, MatchOptions(correspondence="landmarks", landmarks=lm, transfer_volume=False,
+                                           n_eigen=60, k_final=40, bijective_iterations=2, full_coverage=True))
+    assert "already" in r.diagnostics["full_coverage"]["skipped"]
+    assert len(np.unique(r.surface_map)) == target.n_vertices
+    with pytest.raises(VolFMapsError, match="full_coverage"):
+        MatchOptions(full_coverage="yes").validated()

@@ -37,7 +37,7 @@ _ANY = st.one_of(st.none(), st.booleans(), st.integers(-5, 500), st.floats(allow
 _FIELDS = ["correspondence", "basis", "space", "n_eigen", "k_init", "k_final", "zoomout_step", "zoomout",
            "fast_samples", "n_descriptors", "descriptor_subsample", "orientation_weight", "icp_iterations",
            "preset", "edge_length_fac", "mass", "orthoprods_k", "transfer_volume", "placement", "untangle",
-           "retry_mirrored", "landmarks", "working_vertices", "multi_start", "landmark_weight"]
+           "retry_mirrored", "landmarks", "working_vertices", "multi_start", "landmark_weight", "full_coverage"]
 
 
 @settings(max_examples=300, deadline=None)

@@ -104,6 +104,9 @@ def _parser() -> argparse.ArgumentParser:
         m.add_argument("--one-to-one", type=int, default=-1,
                        help="rounds that make the map one-to-one and refine it (default -1: 6 when both meshes "
                             "share one mesh (same vertices and faces), else off; 0: off, as in the paper)")
+        m.add_argument("--full-coverage", action="store_true",
+                       help="between differently meshed shapes, pair vertices one-to-one by position so that "
+                            "nearly every source vertex is used (96-98%% on FAUST_r and TOSCA), at some accuracy")
         m.add_argument("--zoomout", choices=["full", "fast"], default="full",
                        help="full-resolution ZoomOut or fast ZoomOut on samples (default: full)")
         if name == "transfer":
@@ -213,6 +216,7 @@ def main(argv: list[str] | None = None) -> int:
             settings.zoomout = args.zoomout
             settings.working_vertices = args.working_vertices
             settings.one_to_one = args.one_to_one
+            settings.full_coverage = args.full_coverage
             settings.space = args.space
             settings.retry_mirrored = not args.no_retry_mirrored
             settings.untangle = not args.no_untangle

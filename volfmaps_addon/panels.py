@@ -110,6 +110,7 @@ class VIEW3D_PT_volfmaps_advanced(bpy.types.Panel):
         layout.prop(settings, "zoomout")
         layout.prop(settings, "working_vertices")
         layout.prop(settings, "one_to_one")
+        layout.prop(settings, "full_coverage")
         layout.prop(settings, "cache_directory")
 
 

@@ -124,6 +124,13 @@ class VolFMapsSettings(bpy.types.PropertyGroup):
                     "automatic 0.020 -> 0.016 m, 5 landmarks 0.016 -> 0.009 m, 100% of the source used, about "
                     "8 s per round at 7k vertices; between differently meshed shapes it made maps worse. 0: off",
     )
+    full_coverage: BoolProperty(
+        name="Cover the source", default=False,
+        description="Between differently meshed shapes, pair the target's vertices one-to-one with the source's "
+                    "by position, so nearly every source vertex is used (FAUST_r 87 -> 97%, TOSCA dog 69 -> "
+                    "98%) and a transfer from the source leaves no gaps; the map is then less accurate "
+                    "(FAUST_r 0.013 -> 0.019). Off: the most accurate map",
+    )
     cache_directory: StringProperty(
         name="Keep tet meshes in", default="", subtype="DIR_PATH",
         description="Folder where tetrahedralisations and eigenbases are kept between sessions, so a match "
@@ -154,6 +161,7 @@ class VolFMapsSettings(bpy.types.PropertyGroup):
             edge_length_fac=self.edge_length_fac(),
             working_vertices=None if self.working_vertices == 0 else max(self.working_vertices, 100),
             bijective_iterations=None if self.one_to_one < 0 else self.one_to_one,
+            full_coverage=self.full_coverage,
             fit_map_size=True,  # small meshes get the largest map they allow (the report says so)
         )
 
