@@ -549,7 +549,7 @@ def test_headless_command_on_generated_files(scene, ext, tmp_path):
     assert "a_in_b_points" in bpy.data.objects and "volfmaps_correspondence" in bpy.data.objects["b"].data.attributes
     code = cli.main(["match", str(tmp_path / "a.obj"), str(tmp_path / "b.ply"), "--output", str(out),
                      "--correspondence", "identity", "--n-eigen", "40", "--k-final", "30", "--space", "volume",
-                     "--no-volume"])
+                     "--no-volume", "--full-coverage"])
     assert code == 0
     bpy.ops.wm.open_mainfile(filepath=str(out))
     assert "a_in_b_points" not in bpy.data.objects
