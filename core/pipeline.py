@@ -169,6 +169,8 @@ class MatchOptions:
         77.1% -> 98.3% (0.0164 -> 0.0177), under 1 s each. It costs accuracy because the snapped truth itself
         covers only about 78% between differently meshed shapes; use it when a transfer from the source must
         leave no gaps. Shapes sharing one mesh get a one-to-one map from ``bijective_iterations`` instead.
+        The volume map read off a placed volume is likewise made one-to-one with it (as it is by default for
+        tet pairs sharing one mesh).
     child_processes : bool
         Solve the eigenbases (both shapes at once) and the one-to-one assignments in child processes of the
         same Python (default True):
@@ -1076,8 +1078,9 @@ def _place_stage(tets: list, surfaces: list, source_surface_map: np.ndarray, vol
     if volume_map is None:  # each target tet vertex -> the source tet vertex placed nearest to it
         volume_map = volume_map_from_placement(tets[1], transferred)
         rounds = options.bijective_iterations
-        if options.correspondence != "identity" and (
-                (rounds is None and shared_mesh(tets[0], tets[1])) or (rounds or 0) > 0):
+        if options.correspondence != "identity" and (options.full_coverage or
+                                                     (rounds is None and shared_mesh(tets[0], tets[1])) or
+                                                     (rounds or 0) > 0):
             # one target vertex per placed source vertex, in spatial blocks (armadillo03: coverage 84% -> 99%)
             from .bijective import nearby_assignment
 

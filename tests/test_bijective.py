@@ -191,6 +191,33 @@ def test_full_coverage_covers_a_differently_sampled_source_at_little_cost():
     assert len(np.unique(on_proxies.surface_map)) > 0.97 * source.n_vertices and error(on_proxies) < 0.15
 
 
+def test_full_coverage_covers_a_differently_meshed_source_volume():
+    """A 22-cell bar matched to a 24-cell bar twisted and bent (different tet meshes, 1,127 and 1,225 vertices):
+    with ``full_coverage`` the volume map uses every source vertex (nearest placed vertex: 98.8%), as accurately
+    (0.042 x cbrt(volume) both; the snapped truth alone is 0.027)."""
+    from scipy.spatial import cKDTree
+
+    from core.placement import volume_map_from_placement
+    from core.shapes import twisted_bar
+
+    source, _ = twisted_bar((22, 6, 6), twist=np.pi / 2, bend=np.pi / 3)
+    target_rest, target = twisted_bar((24, 6, 6), twist=np.pi / 2, bend=np.pi / 3)
+    sb, tb = source.boundary.vertex_ids, target.boundary.vertex_ids
+    lm_t = np.array([0, 150, 300, 450, 640])  # boundary-surface vertices and their nearest partners
+    lm = np.column_stack([cKDTree(source.vertices[sb]).query(target_rest.vertices[tb[lm_t]])[1], lm_t])
+    r = match(source, target, MatchOptions(correspondence="landmarks", landmarks=lm, full_coverage=True,
+                                           n_eigen=60, k_final=40))
+    assert "one-to-one" in r.diagnostics["volume_map"] and r.diagnostics["flipped_tets"] == 0
+    nearest = volume_map_from_placement(target, r.transferred_volume)
+    assert len(np.unique(r.volume_map)) == source.n_vertices > len(np.unique(nearest))
+    cbrt = abs(source.signed_volumes.sum()) ** (1 / 3)
+
+    def error(p2p):
+        return float(np.linalg.norm(source.vertices[p2p] - target_rest.vertices, axis=1).mean()) / cbrt
+
+    assert error(r.volume_map) <= 1.05 * error(nearest) and error(r.volume_map) < 0.05
+
+
 def test_full_coverage_leaves_a_one_to_one_map_alone(blob_pair):
     source, target = blob_pair
     lm = np.array([[0, 0], [100, 100], [300, 300], [500, 500], [640, 640]])
