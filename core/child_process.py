@@ -29,8 +29,35 @@ _WORKER = os.path.join(os.path.dirname(os.path.abspath(__file__)), "_child_worke
 _CORE = os.path.dirname(os.path.abspath(__file__))
 
 
+#: A child that has run ``time_limit`` seconds but used less CPU time (a loaded machine: other jobs share the
+#: cores) goes on until it has used ``time_limit`` CPU seconds, or until this many times ``time_limit`` has passed.
+WALL_BACKSTOP = 4.0
+
+
+def _cpu_seconds(pid: int) -> float | None:
+    """CPU seconds (user + system, all threads) a running process has used; None where ``/proc`` is missing."""
+    try:
+        with open(f"/proc/{pid}/stat", "rb") as stat:
+            fields = stat.read().rsplit(b")", 1)[1].split()  # the name, in brackets, may hold spaces
+        return (int(fields[11]) + int(fields[12])) / os.sysconf("SC_CLK_TCK")
+    except (OSError, ValueError, IndexError):
+        return None
+
+
+def _over_limit(pid: int, elapsed: float, time_limit: float) -> bool:
+    """Whether a child has run past ``time_limit``: in wall time and, where it can be read, in CPU time too."""
+    if elapsed <= time_limit:
+        return False
+    cpu = _cpu_seconds(pid)
+    return cpu is None or cpu > time_limit or elapsed > WALL_BACKSTOP * time_limit
+
+
 def run_worker(argv: list[str], report: Reporter, time_limit: float | None, cwd: str) -> tuple[int, str]:
     """Run ``python argv...`` until it ends; kill it on cancel, on interrupt or after ``time_limit`` seconds.
+
+    The limit counts the child's own work: after ``time_limit`` seconds a child that has used less CPU time (the
+    machine is shared with other jobs, which slow it but do not make it hang) runs on until it has used that
+    much, or until :data:`WALL_BACKSTOP` times the limit has passed (Linux; elsewhere the wall time decides).
 
     Returns
     -------
@@ -53,7 +80,7 @@ def run_worker(argv: list[str], report: Reporter, time_limit: float | None, cwd:
                 proc.wait(_POLL)
             except subprocess.TimeoutExpired:
                 report.check()
-                if time_limit is not None and time.perf_counter() - started > time_limit:
+                if time_limit is not None and _over_limit(proc.pid, time.perf_counter() - started, time_limit):
                     raise TimeoutError(time_limit) from None
     except BaseException:  # cancelled, timed out or interrupted: the child goes too
         proc.kill()

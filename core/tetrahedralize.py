@@ -77,8 +77,9 @@ _WORKER = os.path.join(os.path.dirname(os.path.abspath(__file__)), "_ftetwild_wo
 
 
 def _time_limit(n_faces: int) -> float:
-    """Seconds fTetWild may take: 60 s plus 2 ms per input face (FAUST's 13.8k faces: 88 s; it needs
-    about 7 s; a 220k-face body needed 232 s of the 500 allowed)."""
+    """Seconds fTetWild may compute: 60 s plus 2 ms per input face (FAUST's 13.8k faces: 88 s; it needs
+    about 7 s on an idle machine; a 220k-face body needed 232 s of the 500 allowed). CPU seconds where they can be
+    read (:func:`core.child_process.run_worker`), so other jobs on the machine do not make it run out."""
     return 60.0 + 0.002 * n_faces
 
 
@@ -97,7 +98,7 @@ def _run_ftetwild(vertices: np.ndarray, faces: np.ndarray, options: dict, report
             code, last = run_worker([_WORKER, source, destination], report, limit, scratch)
         except TimeoutError:
             raise TetrahedralizationError(
-                f"fTetWild did not finish within {limit:.0f} s on this {len(faces)}-face surface, far "
+                f"fTetWild did not finish within {limit:.0f} s of computing on this {len(faces)}-face surface, far "
                 "longer than a surface of that size needs (it happens on soups of intersecting "
                 "triangles); it was stopped and nothing was changed. Repair the surface (remesh, "
                 "or close and merge its pieces) or try preset='draft'"

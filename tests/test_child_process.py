@@ -1,5 +1,6 @@
 """Native work in child processes: the same numbers, crashes and cancels become clear errors."""
 
+import os
 import sys
 import threading
 import time
@@ -42,6 +43,25 @@ def test_a_crash_is_reported_and_a_cancel_ends_the_child(tmp_path):
     assert time.perf_counter() - start < 2.0
     with pytest.raises(TimeoutError):
         run_worker(["-c", "import time; time.sleep(60)"], Reporter(None, None), 0.3, str(tmp_path))
+
+
+@pytest.mark.skipif(not os.path.exists("/proc/self/stat"), reason="CPU time of a child is read from /proc (Linux)")
+def test_the_time_limit_counts_the_childs_own_work(tmp_path):
+    """A child that computes is stopped once it has used the limit; one that waits (as a job starved by a busy
+    machine computes slowly) runs on until WALL_BACKSTOP times the limit."""
+    from core import child_process
+
+    limit = 0.5
+    start = time.perf_counter()
+    with pytest.raises(TimeoutError):
+        run_worker(["-c", "while True: pass"], Reporter(None, None), limit, str(tmp_path))
+    busy = time.perf_counter() - start
+    start = time.perf_counter()
+    with pytest.raises(TimeoutError):
+        run_worker(["-c", "import time; time.sleep(60)"], Reporter(None, None), limit, str(tmp_path))
+    idle = time.perf_counter() - start
+    assert idle >= child_process.WALL_BACKSTOP * limit > busy
+    assert child_process._cpu_seconds(os.getpid()) > 0 and child_process._cpu_seconds(-1) is None
 
 
 def test_a_crashing_solve_becomes_child_process_failed(monkeypatch):
