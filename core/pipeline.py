@@ -578,7 +578,7 @@ def match(
     try:
         result, options = _estimate(source, target, options, given.k_init is None, report.sub(0.0, 0.75), cache)
         _refine_one_to_one(result, options, report.sub(0.75, 0.9))
-        _cover_source(result, options, report)
+        _cover_source(result, options, report, 0.9)
         if volumes is not None:
             report(0.9, "waiting for the tetrahedralisation")
             volumes.collect_into(result)
@@ -630,7 +630,7 @@ def _match_on_proxies(source: TriMesh, target: TriMesh, given: MatchOptions, opt
         r.target_embedding = compose(proxies[1].embedding, r.target_embedding)
     r.source_surface, r.target_surface = source, target
     r._precise.clear()  # the precise maps of the proxies: computed again on the inputs when asked for
-    _cover_source(r, options, report)
+    _cover_source(r, options, report, 0.97)
     if r.transferred_volume is not None and options.untangle and r.diagnostics.get("placement") == "boundary":
         placed = r.transferred_volume  # on the target's proxy: moved onto the input wherever no tet inverts
         rest_sign = np.sign(r.source_tets.signed_volumes)
@@ -730,9 +730,10 @@ def _refine_one_to_one(result: MatchResult, options: MatchOptions, report: Repor
 FULL_COVERAGE_BLOCK = 1500
 
 
-def _cover_source(result: MatchResult, options: MatchOptions, report: Reporter) -> None:
+def _cover_source(result: MatchResult, options: MatchOptions, report: Reporter, at: float) -> None:
     """:attr:`MatchOptions.full_coverage`: pair the target's vertices one-to-one with the source's vertices placed
-    on the target by the precise map (:func:`core.bijective.nearby_assignment`); ``result.surface_map`` in place."""
+    on the target by the precise map (:func:`core.bijective.nearby_assignment`); ``result.surface_map`` in place.
+    ``at``: the progress fraction to report the step at."""
     from .bijective import nearby_assignment
 
     if not options.full_coverage or options.correspondence == "identity":
@@ -742,7 +743,7 @@ def _cover_source(result: MatchResult, options: MatchOptions, report: Reporter) 
         d["full_coverage"] = {"skipped": "the one-to-one rounds already made the map one-to-one"}
         return
     report.check()
-    report(0.9, "covering the source")
+    report(at, "covering the source")
     start = time.perf_counter()
     n_source = result.source_surface.n_vertices
     before = len(np.unique(result.surface_map)) / n_source
