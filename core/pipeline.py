@@ -123,9 +123,11 @@ class MatchOptions:
     orthoprods_k : int
         Eigenfunctions Orthoprods multiplies (40).
     multi_start : bool
-        Automatic matching with an automatic ``k_init``: refine initial maps of 20 and 40 and keep the one
-        that commutes best with the Laplacians (default True; False in :meth:`paper`). On FAUST, TOSCA dog
-        and TOSCA horse this picks the most accurate of the two (horse: 0.0485 -> 0.0164).
+        Automatic matching with an automatic ``k_init``: refine initial maps of every size in
+        :data:`MULTI_START_SIZES` (10, 15, 20, 30, 40) and keep the one that commutes best with the
+        Laplacians (default True; False in :meth:`paper`). On FAUST, FAUST_r, TOSCA dog, TOSCA horse and
+        cat -> lion this picks the most accurate candidate or one within 0.001 of it (cat -> lion: 0.197 with
+        20 and 40 only -> 0.051; ``docs/matching.md``).
     transfer_volume : bool
         Also place the source tet mesh in the target.
     placement : {"auto", "boundary", "alg1"}
@@ -729,6 +731,10 @@ def _refine_one_to_one(result: MatchResult, options: MatchOptions, report: Repor
 #: TOSCA, 3,000 96.8-99.8% but horse 0.0261 against 0.0177 (``docs/matching.md``).
 FULL_COVERAGE_BLOCK = 1500
 
+#: Initial-map sizes ``multi_start`` refines. Each costs one initial map and one ZoomOut (about 4.5 s at FAUST
+#: size); the Laplacian commutativity of the final maps picks among them (``docs/matching.md``).
+MULTI_START_SIZES = (10, 15, 20, 30, 40)
+
 
 def _cover_source(result: MatchResult, options: MatchOptions, report: Reporter, at: float) -> None:
     """:attr:`MatchOptions.full_coverage`: pair the target's vertices one-to-one with the source's vertices placed
@@ -761,11 +767,11 @@ def _cover_source(result: MatchResult, options: MatchOptions, report: Reporter, 
 def _estimate(source, target, options: MatchOptions, automatic_size: bool, report: Reporter, cache) -> tuple:
     """The correspondence (no placement yet): one estimate, or for automatic matching the best of several.
 
-    With ``multi_start`` and an automatic ``k_init``, initial maps of 20 and 40 are both refined and the one
-    whose final map commutes best with the Laplacians (``fmap_laplacian_commutativity``, no ground truth
-    needed) is kept, preferring maps that do not look mirrored; it picked the most accurate map on FAUST,
-    TOSCA dog and TOSCA horse (``docs/matching.md``). A map that still looks mirrored is matched again with
-    ``k_init`` at least 40 and the orientation term (``retry_mirrored``).
+    With ``multi_start`` and an automatic ``k_init``, initial maps of each size in :data:`MULTI_START_SIZES` are
+    refined and the one whose final map commutes best with the Laplacians (``fmap_laplacian_commutativity``,
+    no ground truth needed) is kept, preferring maps that do not look mirrored; on the five shared pairs it
+    picked the most accurate candidate or one within 0.001 of it (``docs/matching.md``). A map that still looks
+    mirrored is matched again with ``k_init`` at least 40 and the orientation term (``retry_mirrored``).
 
     Returns
     -------
@@ -781,7 +787,7 @@ def _estimate(source, target, options: MatchOptions, automatic_size: bool, repor
     automatic = options.correspondence == "auto"
     sizes = [options.k_init]
     if automatic and options.multi_start and automatic_size:
-        sizes = sorted({max(2, min(k, options.k_final, options.n_eigen)) for k in (20, 40)})
+        sizes = sorted({max(2, min(k, options.k_final, options.n_eigen)) for k in MULTI_START_SIZES})
     candidates = [(replace(options, k_init=k), once(replace(options, k_init=k), f"initial map {k}: ")) for k in sizes]
 
     def share(r: MatchResult) -> float:  # a collapsed map (nan: no face keeps a proper image) counts as mirrored

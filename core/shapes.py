@@ -6,7 +6,8 @@ import numpy as np
 
 from .mesh import TetMesh, TriMesh
 
-__all__ = ["box_tet_mesh", "ball_tet_mesh", "icosphere", "box_surface", "subdivide", "twisted_bar"]
+__all__ = ["box_tet_mesh", "ball_tet_mesh", "box_surface", "creature", "fibonacci_sphere", "icosphere", "subdivide",
+           "twisted_bar"]
 
 # Kuhn (Freudenthal) split of the unit cube into six tets sharing the diagonal 0-7;
 # corners are numbered by bits (x, y, z) = (c & 1, c >> 1 & 1, c >> 2 & 1).
@@ -141,6 +142,74 @@ def icosphere(subdivisions: int = 3, radius: float = 1.0) -> TriMesh:
         v, f = _midpoint_split(v, f)
     v = v / np.linalg.norm(v, axis=1, keepdims=True) * radius
     return TriMesh(v, f)
+
+
+#: A four-legged creature's parts as bumps on the sphere: direction, height and angular width (1 - cos).
+_CREATURE_PARTS = (
+    ((0.55, 0.5, -1.0), 0.9, 0.05, "leg"), ((0.55, -0.5, -1.0), 0.9, 0.05, "leg"),
+    ((-0.55, 0.5, -1.0), 0.9, 0.05, "leg"), ((-0.55, -0.5, -1.0), 0.9, 0.05, "leg"),
+    ((1.0, 0.0, 0.6), 0.55, 0.12, "head"), ((-1.0, 0.0, 0.25), 0.6, 0.025, "tail"),
+)
+
+
+def fibonacci_sphere(n_vertices: int = 2500) -> TriMesh:
+    """A unit sphere meshed on the Fibonacci lattice (its convex hull): any vertex count, near-uniform triangles.
+
+    Parameters
+    ----------
+    n_vertices : int
+        At least 4.
+
+    Returns
+    -------
+    TriMesh
+        Outward oriented, ``2 * n_vertices - 4`` faces.
+    """
+    from scipy.spatial import ConvexHull
+
+    i = np.arange(n_vertices) + 0.5
+    z = 1.0 - 2.0 * i / n_vertices
+    theta = np.pi * (1.0 + 5**0.5) * i
+    rho = np.sqrt(1.0 - z**2)
+    v = np.column_stack([rho * np.cos(theta), rho * np.sin(theta), z])
+    f = ConvexHull(v).simplices.astype(np.int64)
+    a, b, c = v[f[:, 0]], v[f[:, 1]], v[f[:, 2]]
+    inward = np.einsum("ij,ij->i", np.cross(b - a, c - a), a + b + c) < 0
+    f[inward] = f[inward][:, ::-1]
+    return TriMesh(v, f)
+
+
+def creature(n_vertices: int = 2500, limb_length: float = 1.0, torso_width: float = 1.0) -> tuple[TriMesh, np.ndarray]:
+    """A four-legged creature with a head and a tail: test pairs with a known, non-isometric truth.
+
+    Each point of the unit sphere (:func:`fibonacci_sphere`), direction ``u``, is moved to ``r(u) u`` with ``r``
+    one plus a bump per part (legs, head, tail), and the body is then stretched to 1.3 x its length and
+    ``torso_width`` x its width. Two creatures with different ``limb_length`` or ``torso_width`` are not
+    isometric, and with different ``n_vertices`` they are meshed differently; their truth is the direction ``u``.
+
+    Parameters
+    ----------
+    n_vertices : int
+    limb_length : float
+        Scales the legs' and the tail's heights (1: legs 0.9 x the body's radius).
+    torso_width : float
+        Scales the body across (y).
+
+    Returns
+    -------
+    surface : TriMesh
+    directions : (n_vertices, 3) float ndarray
+        Each vertex's direction ``u`` on the unit sphere (the parameter two creatures share).
+    """
+    sphere = fibonacci_sphere(n_vertices)
+    u = sphere.vertices
+    r = np.ones(len(u))
+    for direction, height, width, part in _CREATURE_PARTS:
+        d = np.asarray(direction) / np.linalg.norm(direction)
+        scale = 1.0 if part == "head" else limb_length
+        r += height * scale * np.exp(-(1.0 - u @ d) / width)
+    v = r[:, None] * u * np.array([1.3, torso_width, 1.0])
+    return TriMesh(v, sphere.faces), u
 
 
 def box_surface(size: tuple[float, float, float] = (1.0, 1.0, 1.0), resolution: int = 4) -> TriMesh:

@@ -129,3 +129,26 @@ def test_orientation_term_fixes_the_automatic_faust_map(pairs):
     assert errs[0.01] < 0.035
     assert r.diagnostics["surface_orientation_reversed"] < metrics.MIRRORED_SHARE  # measured 0.081
     assert errs[0.01] < 0.7 * errs[0.0]
+
+
+def test_default_automatic_match_meets_the_published_bar_on_faust(pairs):
+    """Issue 15's bar: <= 0.0159 m with no landmarks. Measured 0.0085 m (kept the 10 x 10 start, then six
+    one-to-one rounds); with initial maps of 20 and 40 only it was 0.0158 m."""
+    if "FAUST" not in pairs:
+        pytest.skip("FAUST pair not found")
+    pair = pairs["FAUST"]
+    r = match(pair["source"], pair["target"], MatchOptions(transfer_volume=False))
+    err = metrics.euclidean_error(r.surface_map, pair["gt"], pair["source"].vertices).mean()
+    assert err <= 0.0159
+    assert len(np.unique(r.surface_map)) == pair["source"].n_vertices
+
+
+def test_default_automatic_match_of_cat_to_lion_is_not_lost(pairs):
+    """Non-isometric, no landmarks: measured 0.0505 (the 15 x 15 start commutes best; BCICP 0.050). With
+    initial maps of 20 and 40 only it was 0.197."""
+    if "cat->lion" not in pairs:
+        pytest.skip("cat/lion pair not found")
+    pair = pairs["cat->lion"]
+    r = match(pair["source"], pair["target"], MatchOptions(transfer_volume=False))
+    err, _ = _errors(r, pair)
+    assert err.mean() < 0.07

@@ -1,0 +1,67 @@
+"""Automatic matching of non-isometric pairs: several initial maps, the one that commutes best kept.
+
+The pairs are procedural creatures (``core.shapes.creature``) meshed differently, with their legs lengthened
+or their body widened; the truth is the sphere direction both were built from. Errors are geodesic on the
+source / sqrt(area), measured in docs/matching.md (same on Python 3.11 + NumPy 1 and 3.13 + NumPy 2).
+"""
+
+import numpy as np
+import pytest
+from scipy.spatial import cKDTree
+
+from core import MatchOptions, match, metrics
+from core.pipeline import MULTI_START_SIZES
+from core.pointmap import farthest_point_sampling
+from core.shapes import creature, fibonacci_sphere
+
+
+@pytest.fixture(scope="module")
+def source():
+    return creature(2500)
+
+
+def _target(source, **changes):
+    surface, directions = creature(3000, **changes)
+    truth = cKDTree(source[1]).query(directions)[1]
+    return surface, truth
+
+
+def _error(result, source, truth) -> float:
+    return float(metrics.geodesic_error(result.surface_map, truth, source[0]).mean())
+
+
+def test_fibonacci_sphere_is_a_closed_outward_sphere():
+    sphere = fibonacci_sphere(1000)
+    assert sphere.n_vertices == 1000 and len(sphere.faces) == 2 * 1000 - 4
+    assert sphere.n_components() == 1
+    a, b, c = (sphere.vertices[sphere.faces[:, i]] for i in range(3))
+    signed_volume = np.einsum("ij,ij->i", a, np.cross(b, c)).sum() / 6
+    assert signed_volume == pytest.approx(4 / 3 * np.pi, rel=0.01)
+
+
+def test_the_kept_initial_map_is_the_one_that_commutes_best_and_fixes_a_widened_body(source):
+    """Body 1.6 x as wide: measured 0.030 (kept 10 x 10); a 40 x 40 start with the mirrored retry, 0.053."""
+    target, truth = _target(source, torso_width=1.6)
+    cache: dict = {}
+    best = match(source[0], target, MatchOptions(transfer_volume=False), cache=cache)
+    selection = best.diagnostics["initial_map_selection"]
+    assert sorted(int(k) for k in selection) == sorted(MULTI_START_SIZES)
+    unmirrored = {k: v["laplacian_commutativity"] for k, v in selection.items()
+                  if v["orientation_reversed"] <= metrics.MIRRORED_SHARE}
+    assert best.diagnostics["options"]["k_init"] == int(min(unmirrored, key=unmirrored.get))
+    single = match(source[0], target, MatchOptions(transfer_volume=False, multi_start=False), cache=cache)
+    assert _error(best, source, truth) < 0.04
+    assert _error(single, source, truth) > 1.4 * _error(best, source, truth)
+
+
+def test_eight_landmarks_fix_a_pair_the_automatic_match_gets_wrong(source):
+    """Legs 1.8 x as long: automatic measured 0.144 (no candidate under 0.085), 8 landmarks 0.051."""
+    target, truth = _target(source, limb_length=1.8)
+    cache: dict = {}
+    auto = match(source[0], target, MatchOptions(transfer_volume=False), cache=cache)
+    clicked = farthest_point_sampling(target.vertices, 8)
+    landmarks = np.column_stack([truth[clicked], clicked])
+    fixed = match(source[0], target, MatchOptions(transfer_volume=False, correspondence="landmarks",
+                                                  landmarks=landmarks), cache=cache)
+    assert _error(fixed, source, truth) < 0.07
+    assert _error(auto, source, truth) > 2 * _error(fixed, source, truth)
