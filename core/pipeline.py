@@ -157,8 +157,9 @@ class MatchOptions:
         map, and gives up when the map does not settle. None (default): 6 when the two surfaces share one
         mesh (:func:`shared_mesh`: same vertices and faces, a fitted template, where a bijection is the truth),
         else 0; 0 in :meth:`paper`. Tet pairs sharing one mesh also get a one-to-one volume map.
-        FAUST 089 -> 090: automatic 0.0203 -> 0.0158 m, 5 landmarks 0.0164 -> 0.0085 m, coverage 87% ->
-        100%, about 8 s per round at 6,890 vertices. Between differently meshed shapes a bijection is not
+        FAUST 089 -> 090: automatic 0.0136 -> 0.0085 m (from the 10 x 10 start; 0.0203 -> 0.0158 m from the
+        40 x 40 one), 5 landmarks 0.0164 -> 0.0085 m, coverage 87% ->
+        100%, 8-14 s per round at 6,890 vertices. Between differently meshed shapes a bijection is not
         the truth and it made maps worse (FAUST_r 0.0125 -> 0.0356, TOSCA dog on proxies 0.0245 ->
         0.0501; ``docs/matching.md``).
     full_coverage : bool

@@ -93,8 +93,9 @@ class VolFMapsSettings(bpy.types.PropertyGroup):
         description="Spectral refinement of the functional map",
     )
     k_init: IntProperty(name="Initial map", default=0, min=0, max=200,
-                        description="Size of the initial functional map. 0: automatic (40 for automatic "
-                                    "matching, 20 with landmarks: the measured best on FAUST; the paper uses 20)")
+                        description="Size of the initial functional map. 0: automatic (for automatic matching, "
+                                    "10, 15, 20, 30 and 40 are tried and the map that commutes best with the "
+                                    "Laplacians is kept; 20 with landmarks; the paper uses 20)")
     orientation_weight: FloatProperty(
         name="Orientation term", default=-1.0, min=-1.0, max=10.0, precision=3,
         description="Weight of the term that keeps maps from mirroring left and right. -1: automatic (0.01 "
