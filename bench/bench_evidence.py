@@ -25,7 +25,7 @@ import argparse
 import time
 
 import numpy as np
-from _common import ROOT, isolated, print_table, write_results
+from _common import ROOT, isolated, print_table, truth_landmarks, truth_sample, write_results
 
 DATA = ROOT.parent / "shared" / "data"
 PAIRS = {"FAUST": ("faust", "FAUST"), "FAUST_r": ("faust_r", "FAUST_r"), "dog": ("tosca_iso", "TOSCA dog"),
@@ -42,18 +42,10 @@ def _pair(key: str) -> dict:
 def _score(p2p: np.ndarray, pair: dict) -> dict:
     from core import metrics
 
-    s, gt, covered = pair["source"], pair["gt"], pair["covered"]
-    sample = covered[:: max(1, len(covered) // 1500)]
+    s, gt = pair["source"], pair["gt"]
+    sample = truth_sample(pair)
     err = metrics.geodesic_error(np.asarray(p2p)[sample], gt[sample], s)
     return {"mean_geodesic": float(err.mean()), "auc": metrics.auc(err), "coverage": metrics.coverage(p2p, s)}
-
-
-def _landmarks(pair: dict) -> np.ndarray:
-    from core.pointmap import farthest_point_sampling
-
-    t, gt, covered = pair["target"], pair["gt"], pair["covered"]
-    lm_t = covered[farthest_point_sampling(t.vertices[covered], 5)]
-    return np.column_stack([gt[lm_t], lm_t])
 
 
 def match_case(key: str, method: str) -> dict:
@@ -61,7 +53,7 @@ def match_case(key: str, method: str) -> dict:
 
     pair = _pair(key)
     options = {"default": core.MatchOptions(),
-               "5 landmarks": core.MatchOptions(correspondence="landmarks", landmarks=_landmarks(pair)),
+               "5 landmarks": core.MatchOptions(correspondence="landmarks", landmarks=truth_landmarks(pair)),
                "paper()": core.MatchOptions.paper()}[method]
     start = time.perf_counter()
     r = core.match(pair["source"], pair["target"], options)

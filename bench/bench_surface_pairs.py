@@ -16,8 +16,7 @@ from __future__ import annotations
 
 import argparse
 
-import numpy as np
-from _common import ROOT, isolated, print_table, write_results
+from _common import ROOT, isolated, print_table, truth_landmarks, truth_sample, write_results
 
 DATA = ROOT.parent / "shared" / "data"
 
@@ -26,21 +25,18 @@ def case(prefix: str, space: str, landmarks: bool, k_init: int, reverse: bool, o
     import core
     from core import metrics
     from core.experiments import surface_pairs
-    from core.pointmap import farthest_point_sampling
-
     folder = {"FAUST ": "faust", "FAUST_r": "faust_r", "cat": "lion_cat"}.get(prefix)
     only = (folder,) if folder else ("faust", "faust_r", "lion_cat")
     pair = next(p for p in surface_pairs(DATA, quick=False, only=only) if p["name"].startswith(prefix))
-    s, t, gt, covered = pair["source"], pair["target"], pair["gt"], pair["covered"]
+    s, t, gt = pair["source"], pair["target"], pair["gt"]
     name = pair["name"]
     if reverse:  # only for identity ground truth (same connectivity)
         s, t, name = t, s, f"{name} reversed"
     opts = {"space": space, "k_init": k_init, "orientation_weight": orientation}
     if landmarks:
-        lm_t = covered[farthest_point_sampling(t.vertices[covered], 5)]
-        opts.update(correspondence="landmarks", landmarks=np.column_stack([gt[lm_t], lm_t]))
+        opts.update(correspondence="landmarks", landmarks=truth_landmarks(pair, target=t))
     r = core.match(s, t, core.MatchOptions.paper(**opts))
-    sample = covered[:: max(1, len(covered) // 1500)]
+    sample = truth_sample(pair)
     err = metrics.geodesic_error(r.surface_map[sample], gt[sample], s)
     out = {"pair": name, "space": space, "k_init": k_init, "orientation": orientation,
            "landmarks": 5 if landmarks else 0,
