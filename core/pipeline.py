@@ -84,8 +84,9 @@ class MatchOptions:
     n_eigen : int
         Eigenpairs computed per shape (descriptors are built on them): 200.
     k_init : int or None
-        Size of the initial map. None (default): 40 for automatic maps, 20 with landmarks or identity
-        (measured best on FAUST); the paper uses 20.
+        Size of the initial map. None (default): for automatic maps with ``multi_start``, each size in
+        :data:`MULTI_START_SIZES` is tried (40 without it); 20 with landmarks or identity (measured best on
+        FAUST); the paper uses 20.
     k_final : int
         Size after ZoomOut: 120.
     zoomout_step : int
