@@ -15,6 +15,8 @@ RESULTS = ROOT / "bench" / "results"
 if str(ROOT) not in sys.path:
     sys.path.insert(0, str(ROOT))
 
+from core.experiments import truth_landmarks, truth_sample  # noqa: E402,F401  (the benches import them from here)
+
 
 def _child(fn, args, queue):
     try:
@@ -72,46 +74,3 @@ def print_table(rows: list[dict], columns: list[str]) -> None:
             v = r.get(c, "")
             cells.append(f"{v:.3g}" if isinstance(v, float) else str(v))
         print("| " + " | ".join(cells) + " |")
-
-
-def truth_sample(pair: dict, n: int = 1500):
-    """Every k-th target vertex with a known truth, about ``n`` of them (where surface-pair errors are read).
-
-    Parameters
-    ----------
-    pair : dict
-        An entry of :func:`core.experiments.surface_pairs` (``covered``: target vertices with a known truth).
-    n : int
-
-    Returns
-    -------
-    (m,) int ndarray
-    """
-    covered = pair["covered"]
-    return covered[:: max(1, len(covered) // n)]
-
-
-def truth_landmarks(pair: dict, n: int = 5, target=None):
-    """``n`` landmark pairs: farthest points among the target's vertices with a known truth, and their partners.
-
-    Parameters
-    ----------
-    pair : dict
-        An entry of :func:`core.experiments.surface_pairs`.
-    n : int
-    target : TriMesh, optional
-        The target to pick on (default ``pair["target"]``).
-
-    Returns
-    -------
-    (n, 2) int ndarray
-        Columns: source vertex, target vertex (``MatchOptions.landmarks``).
-    """
-    import numpy as np
-
-    from core.pointmap import farthest_point_sampling
-
-    covered, gt = pair["covered"], pair["gt"]
-    t = pair["target"] if target is None else target
-    picked = covered[farthest_point_sampling(t.vertices[covered], n)]
-    return np.column_stack([gt[picked], picked])

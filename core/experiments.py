@@ -24,7 +24,7 @@ from pathlib import Path
 
 import numpy as np
 
-from . import TetMesh, cmh_basis, eigen_basis, metrics, read_mesh
+from . import TetMesh, TriMesh, cmh_basis, eigen_basis, metrics, read_mesh
 from .errors import VolFMapsError
 from .spectral_metrics import (
     boundary_trace_reconstruction_error,
@@ -289,6 +289,47 @@ def surface_pairs(data: Path, quick: bool, only: tuple[str, ...] = ("faust", "fa
     if not pairs:
         raise VolFMapsError(f"no surface pairs with ground truth found under {root}")
     return pairs
+
+
+def truth_sample(pair: dict, n: int = 1500) -> np.ndarray:
+    """Every k-th target vertex with a known truth, about ``n`` of them (where surface-pair errors are read).
+
+    Parameters
+    ----------
+    pair : dict
+        An entry of :func:`surface_pairs` (``covered``: target vertices with a known truth).
+    n : int
+
+    Returns
+    -------
+    (m,) int ndarray
+    """
+    covered = pair["covered"]
+    return covered[:: max(1, len(covered) // n)]
+
+
+def truth_landmarks(pair: dict, n: int = 5, target: TriMesh | None = None) -> np.ndarray:
+    """``n`` landmark pairs: farthest points among the target's vertices with a known truth, and their partners.
+
+    Parameters
+    ----------
+    pair : dict
+        An entry of :func:`surface_pairs`.
+    n : int
+    target : TriMesh, optional
+        The target to pick on (default ``pair["target"]``).
+
+    Returns
+    -------
+    (n, 2) int ndarray
+        Columns: source vertex, target vertex (``MatchOptions.landmarks``).
+    """
+    from .pointmap import farthest_point_sampling
+
+    covered, gt = pair["covered"], pair["gt"]
+    t = pair["target"] if target is None else target
+    picked = covered[farthest_point_sampling(t.vertices[covered], n)]
+    return np.column_stack([gt[picked], picked])
 
 
 def _faust_pair(faust: Path) -> dict | None:

@@ -109,3 +109,21 @@ def test_a_user_folder_without_faust_still_runs_quick(tmp_path):
     pairs = E.surface_pairs(tmp_path, quick=True)
     assert [p["name"] for p in pairs] == ["FAUST_r 080->084"]
     assert len(E.surface_pairs(DATA, quick=True)) == 1
+
+
+def test_truth_helpers_sample_known_vertices_and_pair_landmarks_with_their_truth():
+    """On a sphere whose truth is known on every other vertex: the sample and the landmarks stay on it."""
+    from core.shapes import fibonacci_sphere
+
+    target = fibonacci_sphere(400)
+    covered = np.arange(0, target.n_vertices, 2)
+    gt = np.full(target.n_vertices, -1)
+    gt[covered] = target.n_vertices - 1 - covered
+    pair = {"target": target, "covered": covered, "gt": gt}
+    sample = E.truth_sample(pair, n=50)
+    assert np.isin(sample, covered).all() and 50 <= len(sample) <= 60
+    landmarks = E.truth_landmarks(pair, n=6)
+    assert landmarks.shape == (6, 2) and np.isin(landmarks[:, 1], covered).all()
+    assert np.array_equal(landmarks[:, 0], gt[landmarks[:, 1]])
+    spread = np.linalg.norm(target.vertices[landmarks[0, 1]] - target.vertices[landmarks[1, 1]])
+    assert spread > 0.5 * np.ptp(target.vertices[:, 0])  # farthest points: the second is far from the first

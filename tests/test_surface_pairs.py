@@ -9,8 +9,7 @@ import pytest
 from conftest import DATA
 
 from core import MatchOptions, match, metrics
-from core.experiments import surface_pairs
-from core.pointmap import farthest_point_sampling
+from core.experiments import surface_pairs, truth_landmarks, truth_sample
 
 
 @pytest.fixture(scope="module")
@@ -21,14 +20,8 @@ def pairs():
     return found
 
 
-def _landmarks(pair, n=5):
-    covered = pair["covered"]
-    lm_t = covered[farthest_point_sampling(pair["target"].vertices[covered], n)]
-    return np.column_stack([pair["gt"][lm_t], lm_t])
-
-
 def _errors(result, pair):
-    sample = pair["covered"][:: max(1, len(pair["covered"]) // 1500)]
+    sample = truth_sample(pair)
     err = metrics.geodesic_error(result.surface_map[sample], pair["gt"][sample], pair["source"])
     mirror = None
     if pair["sym"] is not None:
@@ -42,7 +35,7 @@ def test_faust_with_landmarks(pairs, space, limit):
     if "FAUST" not in pairs:
         pytest.skip("FAUST pair not found")
     pair = pairs["FAUST"]
-    opts = MatchOptions.paper(space=space, k_init=40, correspondence="landmarks", landmarks=_landmarks(pair),
+    opts = MatchOptions.paper(space=space, k_init=40, correspondence="landmarks", landmarks=truth_landmarks(pair),
                         transfer_volume=False)
     r = match(pair["source"], pair["target"], opts)
     err = metrics.euclidean_error(r.surface_map, pair["gt"], pair["source"].vertices).mean()
@@ -57,7 +50,7 @@ def test_surface_pipeline_with_paper_defaults_matches_the_reference_solver_on_fa
         pytest.skip("FAUST pair not found")
     pair = pairs["FAUST"]
     assert pair["name"] == "FAUST 089->090"
-    opts = MatchOptions.paper(space="surface", correspondence="landmarks", landmarks=_landmarks(pair))
+    opts = MatchOptions.paper(space="surface", correspondence="landmarks", landmarks=truth_landmarks(pair))
     r = match(pair["source"], pair["target"], opts)
     err = metrics.euclidean_error(r.surface_map, pair["gt"], pair["source"].vertices).mean()
     assert err < 1.1 * 0.0159
@@ -107,7 +100,7 @@ def test_cat_to_lion_non_isometric(pairs):
     err_auto, _ = _errors(auto, pair)
     assert np.isfinite(err_auto).all()
     lm = match(pair["source"], pair["target"],
-               MatchOptions.paper(correspondence="landmarks", landmarks=_landmarks(pair), transfer_volume=False),
+               MatchOptions.paper(correspondence="landmarks", landmarks=truth_landmarks(pair), transfer_volume=False),
                cache=cache)
     err_lm, _ = _errors(lm, pair)
     assert err_lm.mean() < 0.15
