@@ -21,6 +21,7 @@ __all__ = [
     "auc",
     "coverage",
     "continuity",
+    "cycle_distance",
     "dirichlet_energy",
     "flipped_tets",
     "orientation_reversal",
@@ -131,6 +132,40 @@ def continuity(p2p_21: np.ndarray, shape1: TriMesh | TetMesh, shape2: TriMesh | 
     d1 = np.linalg.norm(shape1.vertices[p[e[:, 0]]] - shape1.vertices[p[e[:, 1]]], axis=1) / s1
     d2 = np.linalg.norm(shape2.vertices[e[:, 0]] - shape2.vertices[e[:, 1]], axis=1) / s2
     return float(np.mean(d1 / d2))
+
+
+def cycle_distance(p2p_21: np.ndarray, p2p_12: np.ndarray, shape1: TriMesh | TetMesh,
+                   shape2: TriMesh | TetMesh) -> float:
+    """How far the two directions of a map are from inverting each other, without ground truth.
+
+    The mean Euclidean distance from each vertex to where the round trip through the other shape brings it back
+    (target -> source -> target and source -> target -> source), each over its shape's :func:`normalization`,
+    averaged over the two directions: 0 for a pair of inverse bijections.
+
+    Parameters
+    ----------
+    p2p_21 : (n2,) int ndarray
+        For every vertex of shape 2, a vertex of shape 1.
+    p2p_12 : (n1,) int ndarray
+        For every vertex of shape 1, a vertex of shape 2.
+    shape1, shape2 : TriMesh or TetMesh
+
+    Returns
+    -------
+    float
+    """
+    p21 = np.asarray(p2p_21, dtype=np.int64)
+    p12 = np.asarray(p2p_12, dtype=np.int64)
+    n1, n2 = shape1.n_vertices, shape2.n_vertices
+    if p21.shape != (n2,) or p12.shape != (n1,):
+        raise VolFMapsError(f"cycle_distance needs maps of shapes ({n2},) and ({n1},), got {p21.shape} and "
+                            f"{p12.shape}")
+    if (p21.size and (p21.min() < 0 or p21.max() >= n1)) or (p12.size and (p12.min() < 0 or p12.max() >= n2)):
+        raise VolFMapsError("cycle_distance: map entries must be vertex indices of the other shape")
+    x1, x2 = shape1.vertices, shape2.vertices
+    back2 = np.linalg.norm(x2[p12[p21]] - x2, axis=1).mean() / normalization(shape2)
+    back1 = np.linalg.norm(x1[p21[p12]] - x1, axis=1).mean() / normalization(shape1)
+    return float(0.5 * (back1 + back2))
 
 
 def dirichlet_energy(p2p_21: np.ndarray, shape1: TriMesh | TetMesh, shape2: TriMesh | TetMesh) -> float:

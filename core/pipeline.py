@@ -32,7 +32,7 @@ from .fmap import (
 from .gradients import gradient_operator, orientation_operator
 from .jsonable import jsonable
 from .mesh import TetMesh, TriMesh
-from .metrics import MIRRORED_SHARE, _enclosed_volume, orientation_reversal
+from .metrics import MIRRORED_SHARE, _enclosed_volume, cycle_distance, orientation_reversal
 from .operators import surface_mass
 from .placement import (
     _project_boundary_where_valid,
@@ -125,10 +125,11 @@ class MatchOptions:
         Eigenfunctions Orthoprods multiplies (40).
     multi_start : bool
         Automatic matching with an automatic ``k_init``: refine initial maps of every size in
-        :data:`MULTI_START_SIZES` (10, 15, 20, 30, 40) and keep the one that commutes best with the
-        Laplacians (default True; False in :meth:`paper`). On FAUST, FAUST_r, TOSCA dog, TOSCA horse and
-        cat -> lion this picks the most accurate candidate or one within 0.001 of it (cat -> lion: 0.197 with
-        20 and 40 only -> 0.051; ``docs/matching.md``).
+        :data:`MULTI_START_SIZES` (10, 15, 20, 30, 40) and keep the most self-consistent map: the smallest
+        product of its Laplacian commutativity and its cycle distance (:func:`core.metrics.cycle_distance`)
+        (default True; False in :meth:`paper`). On FAUST, FAUST_r, TOSCA dog, TOSCA horse and cat -> lion this
+        picks the most accurate candidate or one within 0.0003 of it (cat -> lion: 0.197 with 20 and 40 only
+        -> 0.0505; ``docs/matching.md``).
     transfer_volume : bool
         Also place the source tet mesh in the target.
     placement : {"auto", "boundary", "alg1"}
@@ -643,6 +644,7 @@ def _match_on_proxies(source: TriMesh, target: TriMesh, given: MatchOptions, opt
     d = r.diagnostics
     d["sizes"].update(source_surface_vertices=source.n_vertices, target_surface_vertices=target.n_vertices)
     d["surface_orientation_reversed"] = orientation_reversal(r.surface_map, source, target)
+    d["map_cycle_distance"] = cycle_distance(r.surface_map, r.source_surface_map, source, target)
     d["proxy"] = {"working_vertices": options.working_vertices, "source_vertices": proxies[0].surface.n_vertices,
                   "target_vertices": proxies[1].surface.n_vertices,
                   "source_distance_max": float(proxies[0].embedding.distance.max()),
@@ -719,6 +721,7 @@ def _refine_one_to_one(result: MatchResult, options: MatchOptions, report: Repor
     fallback = fmap_to_pointmap(C.T, phi[1], phi[0], report, feats[1], feats[0])
     result.source_surface_map = inverse_map(surface_map, surfaces[0].n_vertices, fallback)
     d["surface_orientation_reversed"] = orientation_reversal(surface_map, surfaces[0], surfaces[1])
+    d["map_cycle_distance"] = cycle_distance(surface_map, result.source_surface_map, surfaces[0], surfaces[1])
     if options.basis == "lbo":
         k = min(k1, k2)
         lbos = result.lbo_bases
@@ -734,7 +737,8 @@ def _refine_one_to_one(result: MatchResult, options: MatchOptions, report: Repor
 FULL_COVERAGE_BLOCK = 1500
 
 #: Initial-map sizes ``multi_start`` refines. Each costs one initial map and one ZoomOut (about 4.5 s at FAUST
-#: size); the Laplacian commutativity of the final maps picks among them (``docs/matching.md``).
+#: size); the product of the final maps' Laplacian commutativity and cycle distance picks among them
+#: (``docs/matching.md``).
 MULTI_START_SIZES = (10, 15, 20, 30, 40)
 
 
@@ -760,6 +764,8 @@ def _cover_source(result: MatchResult, options: MatchOptions, report: Reporter, 
     result._precise.pop("target", None)
     d["surface_orientation_reversed"] = orientation_reversal(result.surface_map, result.source_surface,
                                                             result.target_surface)
+    d["map_cycle_distance"] = cycle_distance(result.surface_map, result.source_surface_map, result.source_surface,
+                                             result.target_surface)
     d["full_coverage"] = {"source_vertices_used_before": round(before, 5),
                           "source_vertices_used": round(len(np.unique(result.surface_map)) / n_source, 5),
                           "seconds": round(time.perf_counter() - start, 4)}
@@ -770,9 +776,11 @@ def _estimate(source, target, options: MatchOptions, automatic_size: bool, repor
     """The correspondence (no placement yet): one estimate, or for automatic matching the best of several.
 
     With ``multi_start`` and an automatic ``k_init``, initial maps of each size in :data:`MULTI_START_SIZES` are
-    refined and the one whose final map commutes best with the Laplacians (``fmap_laplacian_commutativity``,
-    no ground truth needed) is kept, preferring maps that do not look mirrored; on the five shared pairs it
-    picked the most accurate candidate or one within 0.001 of it (``docs/matching.md``). A map that still looks
+    refined and the one with the smallest product of the final map's Laplacian commutativity
+    (``fmap_laplacian_commutativity``) and its cycle distance (:func:`core.metrics.cycle_distance`: how far the
+    two directions are from inverting each other) is kept, preferring maps that do not look mirrored. Neither
+    needs ground truth; on 20 pairs the product came closer to the most accurate candidate than either alone
+    (``docs/matching.md``). A map that still looks
     mirrored is matched again with ``k_init`` at least 40 and the orientation term (``retry_mirrored``).
 
     Returns
@@ -796,14 +804,15 @@ def _estimate(source, target, options: MatchOptions, automatic_size: bool, repor
         return float(np.nan_to_num(r.diagnostics["surface_orientation_reversed"], nan=1.0))
 
     def rank(item) -> tuple:
-        r = item[1]
-        commutativity = float(np.nan_to_num(r.diagnostics["fmap_laplacian_commutativity"], nan=np.inf))
-        return (share(r) > MIRRORED_SHARE, commutativity)
+        d = item[1].diagnostics
+        score = float(np.nan_to_num(d["fmap_laplacian_commutativity"] * d["map_cycle_distance"], nan=np.inf))
+        return (share(item[1]) > MIRRORED_SHARE, score)
 
     options, first = min(candidates, key=rank)
     if len(candidates) > 1:
         first.diagnostics["initial_map_selection"] = {
             str(o.k_init): {"laplacian_commutativity": r.diagnostics["fmap_laplacian_commutativity"],
+                            "cycle_distance": r.diagnostics["map_cycle_distance"],
                             "orientation_reversed": r.diagnostics["surface_orientation_reversed"]}
             for o, r in candidates}
     if not (automatic and options.retry_mirrored):
@@ -1014,6 +1023,7 @@ def _match_once(
             "n_eigen": n_eigen,
         },
         surface_orientation_reversed=orientation_reversal(surface_map, surfaces[0], surfaces[1]),
+        map_cycle_distance=cycle_distance(surface_map, source_surface_map, surfaces[0], surfaces[1]),
         main_parts_only=loose_parts,
         map_size_lowered=lowered,
         fmap_orthogonality=fmap_orthogonality(C_lbo),

@@ -115,3 +115,26 @@ def test_orientation_reversal_tells_rotations_from_mirror_images():
         metrics.orientation_reversal(ident[:-1], ellipsoid, ellipsoid)
     with pytest.raises(VolFMapsError, match="vertex indices"):
         metrics.orientation_reversal(ident + 1, ellipsoid, ellipsoid)
+
+
+def test_cycle_distance_is_zero_for_inverse_maps_and_the_round_trip_otherwise():
+    from core import TriMesh, VolFMapsError
+    from core.shapes import icosphere
+
+    sphere = icosphere(3)
+    n = sphere.n_vertices
+    ident = np.arange(n)
+    shuffle = np.random.default_rng(0).permutation(n)
+    assert metrics.cycle_distance(shuffle, np.argsort(shuffle), sphere, sphere) == 0.0
+    # everything sent to vertex 0 and back to 0: the mean distance to vertex 0, here and there
+    collapse = np.zeros(n, dtype=int)
+    to_zero = np.linalg.norm(sphere.vertices - sphere.vertices[0], axis=1).mean() / np.sqrt(sphere.area)
+    assert metrics.cycle_distance(collapse, collapse, sphere, sphere) == pytest.approx(to_zero, rel=1e-12)
+    # one direction the identity, the other a collapse: both round trips are the collapse
+    assert metrics.cycle_distance(ident, collapse, sphere, sphere) == pytest.approx(to_zero, rel=1e-12)
+    big = TriMesh(sphere.vertices * 3.0, sphere.faces)  # scaled copies: the distance is scale-free
+    assert metrics.cycle_distance(collapse, collapse, sphere, big) == pytest.approx(to_zero, rel=1e-12)
+    with pytest.raises(VolFMapsError, match="shapes"):
+        metrics.cycle_distance(ident[:-1], ident, sphere, sphere)
+    with pytest.raises(VolFMapsError, match="vertex indices"):
+        metrics.cycle_distance(ident + 1, ident, sphere, sphere)

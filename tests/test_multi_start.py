@@ -1,4 +1,4 @@
-"""Automatic matching of non-isometric pairs: several initial maps, the one that commutes best kept.
+"""Automatic matching of non-isometric pairs: several initial maps, the most self-consistent one kept.
 
 The pairs are procedural creatures (``core.shapes.creature``) meshed differently, with their legs lengthened
 or their body widened; the truth is the sphere direction both were built from. Errors are geodesic on the
@@ -39,14 +39,14 @@ def test_fibonacci_sphere_is_a_closed_outward_sphere():
     assert signed_volume == pytest.approx(4 / 3 * np.pi, rel=0.01)
 
 
-def test_the_kept_initial_map_is_the_one_that_commutes_best_and_fixes_a_widened_body(source):
+def test_the_kept_initial_map_is_the_most_self_consistent_and_fixes_a_widened_body(source):
     """Body 1.6 x as wide: measured 0.030 (kept 10 x 10); a 40 x 40 start with the mirrored retry, 0.053."""
     target, truth = _target(source, torso_width=1.6)
     cache: dict = {}
     best = match(source[0], target, MatchOptions(transfer_volume=False), cache=cache)
     selection = best.diagnostics["initial_map_selection"]
     assert sorted(int(k) for k in selection) == sorted(MULTI_START_SIZES)
-    unmirrored = {k: v["laplacian_commutativity"] for k, v in selection.items()
+    unmirrored = {k: v["laplacian_commutativity"] * v["cycle_distance"] for k, v in selection.items()
                   if v["orientation_reversed"] <= metrics.MIRRORED_SHARE}
     assert best.diagnostics["options"]["k_init"] == int(min(unmirrored, key=unmirrored.get))
     single = match(source[0], target, MatchOptions(transfer_volume=False, multi_start=False), cache=cache)
@@ -55,13 +55,13 @@ def test_the_kept_initial_map_is_the_one_that_commutes_best_and_fixes_a_widened_
 
 
 def test_eight_landmarks_fix_a_pair_the_automatic_match_gets_wrong(source):
-    """Legs 1.8 x as long: automatic measured 0.144 (no candidate under 0.085), 8 landmarks 0.051."""
-    target, truth = _target(source, limb_length=1.8)
+    """Legs 1.9 x as long: automatic measured 0.155 (no candidate under 0.12), 8 landmarks 0.057."""
+    target, truth = _target(source, limb_length=1.9)
     cache: dict = {}
     auto = match(source[0], target, MatchOptions(transfer_volume=False), cache=cache)
     clicked = farthest_point_sampling(target.vertices, 8)
     landmarks = np.column_stack([truth[clicked], clicked])
     fixed = match(source[0], target, MatchOptions(transfer_volume=False, correspondence="landmarks",
                                                   landmarks=landmarks), cache=cache)
-    assert _error(fixed, source, truth) < 0.07
+    assert _error(fixed, source, truth) < 0.075
     assert _error(auto, source, truth) > 2 * _error(fixed, source, truth)

@@ -137,7 +137,7 @@ def test_default_automatic_match_meets_the_published_bar_on_faust(pairs):
 
 
 def test_default_automatic_match_of_cat_to_lion_is_not_lost(pairs):
-    """Non-isometric, no landmarks: measured 0.0505 (the 15 x 15 start commutes best; BCICP 0.050). With
+    """Non-isometric, no landmarks: measured 0.0505 (the 15 x 15 start is kept; BCICP 0.050). With
     initial maps of 20 and 40 only it was 0.197."""
     if "cat->lion" not in pairs:
         pytest.skip("cat/lion pair not found")
@@ -145,3 +145,23 @@ def test_default_automatic_match_of_cat_to_lion_is_not_lost(pairs):
     r = match(pair["source"], pair["target"], MatchOptions(transfer_volume=False))
     err, _ = _errors(r, pair)
     assert err.mean() < 0.07
+
+
+@pytest.fixture(scope="module")
+def tosca_pairs():
+    if not (DATA / "surface" / "tosca_iso").is_dir():
+        pytest.skip(f"TOSCA pairs not found under {DATA / 'surface' / 'tosca_iso'} (set VOLFMAPS_DATA)")
+    return {p["name"]: p for p in surface_pairs(DATA, quick=False, only=("tosca_iso",))}
+
+
+@pytest.mark.parametrize("name", ["TOSCA dog0->dog3", "TOSCA horse0->horse5"])
+def test_default_automatic_match_meets_the_bar_on_tosca_animals(tosca_pairs, name):
+    """Issue 15's bar: mean geodesic error / sqrt(area) <= 0.030, no landmarks. Measured dog 0.0241 (kept the
+    10 x 10 start), horse 0.0163 (15 x 15); the issue measured 0.26 and 0.16 with the earlier default."""
+    if name not in tosca_pairs:
+        pytest.skip(f"{name} not found")
+    pair = tosca_pairs[name]
+    r = match(pair["source"], pair["target"], MatchOptions(transfer_volume=False))
+    err, _ = _errors(r, pair)
+    assert err.mean() <= 0.030
+    assert r.diagnostics["surface_orientation_reversed"] < metrics.MIRRORED_SHARE

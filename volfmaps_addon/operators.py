@@ -195,6 +195,7 @@ class _PairOperator(AsyncOperatorMixin):
             "timings": d["timings"], "sizes": d["sizes"], "cache_hits": d["cache_hits"],
             "fmap_orthogonality": d["fmap_orthogonality"],
             "fmap_laplacian_commutativity": d["fmap_laplacian_commutativity"],
+            "map_cycle_distance": d.get("map_cycle_distance"),
             "flipped_tets": d.get("flipped_tets"), "flipped_fraction": d.get("flipped_fraction"),
             "inverted_before_untangling": (d.get("untangle") or {}).get("inverted_before"),
             "surface_orientation_reversed": d.get("surface_orientation_reversed"),

@@ -70,7 +70,7 @@ class VIEW3D_PT_volfmaps(bpy.types.Panel):
                     box.label(text=f"{key}: {report[key]}")
             for stage, seconds in report.get("timings", {}).items():
                 box.label(text=f"{stage}: {seconds:.2f} s")
-            for key in ("fmap_orthogonality", "fmap_laplacian_commutativity", "flipped_fraction",
+            for key in ("fmap_orthogonality", "fmap_laplacian_commutativity", "map_cycle_distance", "flipped_fraction",
                         "inverted_before_untangling", "surface_orientation_reversed"):
                 if report.get(key) is not None:
                     box.label(text=f"{key.replace('_', ' ')}: {report[key]:.3f}")
