@@ -779,9 +779,10 @@ def _estimate(source, target, options: MatchOptions, automatic_size: bool, repor
     refined and the one with the smallest product of the final map's Laplacian commutativity
     (``fmap_laplacian_commutativity``) and its cycle distance (:func:`core.metrics.cycle_distance`: how far the
     two directions are from inverting each other) is kept, preferring maps that do not look mirrored. Neither
-    needs ground truth; on 20 pairs the product came closer to the most accurate candidate than either alone
-    (``docs/matching.md``). A map that still looks
-    mirrored is matched again with ``k_init`` at least 40 and the orientation term (``retry_mirrored``).
+    needs ground truth; on 12 procedural non-isometric pairs the product kept maps closer to the most accurate
+    candidate than commutativity alone, and the same or equally accurate ones on the five shared pairs
+    (``docs/matching.md``). A map that still looks mirrored is matched again with ``k_init`` at least 40 and the
+    orientation term (``retry_mirrored``).
 
     Returns
     -------
