@@ -29,7 +29,7 @@ from .fmap import (
     optimize_fmap,
     zoomout,
 )
-from .gradients import gradient_operator, orientation_operator
+from .gradients import orientation_operators
 from .jsonable import jsonable
 from .mesh import TetMesh, TriMesh
 from .metrics import MIRRORED_SHARE, _enclosed_volume, cycle_distance, orientation_reversal
@@ -1229,10 +1229,9 @@ def _place_volume(
 
 
 def _orientation_ops(mesh: TriMesh | TetMesh, lbo: Basis, descr: np.ndarray, k: int) -> list:
-    grads = gradient_operator(mesh)
     phi = lbo.functions[:, :k]
+    partners = None
     if isinstance(mesh, TetMesh):
         half = max(1, descr.shape[1] // 2)  # pair far-apart descriptors: their gradients are not parallel
-        return [orientation_operator(mesh, phi, descr[:, j], descr[:, (j + half) % descr.shape[1]], grads)
-                for j in range(descr.shape[1])]
-    return [orientation_operator(mesh, phi, descr[:, j], None, grads) for j in range(descr.shape[1])]
+        partners = (np.arange(descr.shape[1]) + half) % descr.shape[1]
+    return list(orientation_operators(mesh, phi, descr, partners))

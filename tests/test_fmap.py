@@ -4,10 +4,10 @@ import numpy as np
 import pytest
 from scipy.optimize import check_grad
 
-from core import MatchOptions, TetMesh, VolFMapsError, cmh_basis, eigen_basis, match, metrics
+from core import MatchOptions, TetMesh, TriMesh, VolFMapsError, cmh_basis, eigen_basis, match, metrics
 from core.descriptors import hks, wkm, wks
 from core.fmap import FmapEnergyWeights, _energy_and_grad, fmap_energy_terms
-from core.gradients import gradient_operator, orientation_operator
+from core.gradients import gradient_operator, orientation_operator, orientation_operators
 from core.operators import laplacian
 from core.pointmap import (
     farthest_point_sampling,
@@ -93,6 +93,23 @@ def test_orientation_operator_flips_sign_under_reflection():
     Om = orientation_operator(mirrored, b.functions, f1, f2)
     assert np.allclose(Om, -O) and np.abs(O).max() > 1e-6
     assert len(gradient_operator(icosphere(1))) == 3
+
+
+def test_batched_orientation_operators_equal_the_single_ones():
+    rng = np.random.default_rng(3)
+    surface = icosphere(2)
+    surface = TriMesh(surface.vertices * [1.0, 0.7, 0.5], surface.faces)
+    phi = rng.standard_normal((surface.n_vertices, 30))[:, :12]  # a strided slice, as the pipeline passes
+    d = rng.standard_normal((surface.n_vertices, 4))
+    single = np.stack([orientation_operator(surface, phi, d[:, j]) for j in range(4)])
+    assert np.abs(orientation_operators(surface, phi, d) - single).max() < 1e-12 * np.abs(single).max()
+    ball = ball_tet_mesh(4)
+    phi = rng.standard_normal((ball.n_vertices, 9))
+    d = rng.standard_normal((ball.n_vertices, 4))
+    partners = np.array([2, 3, 0, 1])
+    single = np.stack([orientation_operator(ball, phi, d[:, j], d[:, partners[j]]) for j in range(4)])
+    assert np.abs(orientation_operators(ball, phi, d, partners) - single).max() < 1e-12 * np.abs(single).max()
+    assert np.abs(single).max() > 1e-6
 
 
 def test_alg1_and_alg2_on_a_known_deformation(bar_pair):
