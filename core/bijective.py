@@ -36,7 +36,13 @@ from .errors import VolFMapsError
 from .pointmap import nearest_neighbors, spectral_embeddings
 from .progress import CancelFlag, ProgressCallback, Reporter
 
-__all__ = ["MAX_ASSIGNMENT_CELLS", "assignment_map", "bijective_refine", "inverse_map", "nearby_assignment"]
+try:  # lapx (bundled with the extension): the same optimum as SciPy's solver, in about 60% of its time
+    from lap import lapjvh as _lapjvh
+except ImportError:  # another package named ``lap``, or none: SciPy's solver
+    _lapjvh = None
+
+__all__ = ["MAX_ASSIGNMENT_CELLS", "assignment_map", "bijective_refine", "inverse_map", "linear_assignment",
+           "nearby_assignment", "squared_distances"]
 
 #: Largest ``n_target * n_source`` the refinement assigns (costs of 8 bytes each: 1.3 GB at the limit;
 #: two 12,000-vertex shapes). The default working resolution (8,000) keeps below it.
@@ -94,19 +100,70 @@ def assignment_map(
     return out["p2p"]
 
 
+def linear_assignment(cost: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """Minimum-cost assignment of a dense cost matrix, as :func:`scipy.optimize.linear_sum_assignment`.
+
+    Solved by lapx's ``lapjvh`` (a Jonker-Volgenant solver) when it is installed, else by SciPy. Both find
+    an optimum; on FAUST's 6,890 x 6,890 spectral costs the same one, in 4.0 s against 6.9 s (``lapjvh``
+    precision native; ``docs/matching.md``).
+
+    Parameters
+    ----------
+    cost : (n, m) float ndarray
+        Finite costs.
+
+    Returns
+    -------
+    rows, cols : (min(n, m),) int64 ndarrays
+        Row ``rows[i]`` is assigned column ``cols[i]``; ``rows`` ascending.
+    """
+    cost = np.asarray(cost, dtype=np.float64)
+    if _lapjvh is None or min(cost.shape) == 0:
+        rows, cols = linear_sum_assignment(cost)
+        return rows.astype(np.int64), cols.astype(np.int64)
+    rows, cols = _lapjvh(cost, extend_cost=cost.shape[0] != cost.shape[1], return_cost=False)
+    rows, cols = np.asarray(rows, dtype=np.int64), np.asarray(cols, dtype=np.int64)
+    order = np.argsort(rows, kind="stable")
+    return rows[order], cols[order]
+
+
+def squared_distances(queries: np.ndarray, points: np.ndarray) -> np.ndarray:
+    """All squared Euclidean distances, ``|q|^2 - 2 q.p + |p|^2`` by one matrix product.
+
+    SciPy's ``cdist`` loops over the pairs: on FAUST's 6,890 x 6,890 spectral embeddings (120 dimensions) it
+    took 2.9 s a round, this 0.3 s. Cancellation leaves absolute errors of about 1e-15 x the squared norms.
+
+    Parameters
+    ----------
+    queries : (n2, d) float ndarray
+    points : (n1, d) float ndarray
+
+    Returns
+    -------
+    (n2, n1) float64 ndarray
+    """
+    queries = np.asarray(queries, dtype=np.float64)
+    points = np.asarray(points, dtype=np.float64)
+    cost = queries @ points.T
+    cost *= -2.0
+    cost += np.einsum("ij,ij->i", queries, queries)[:, None]
+    cost += np.einsum("ij,ij->i", points, points)[None, :]
+    return cost
+
+
 def _assign(queries: np.ndarray, points: np.ndarray) -> np.ndarray:
     """The assignment of :func:`assignment_map` between two embeddings, (n2, d) queries and (n1, d) points."""
     n1, n2 = len(points), len(queries)
-    cost = cdist(queries, points, "sqeuclidean")
+    cost = squared_distances(queries, points)
     p2p = np.empty(n2, dtype=np.int64)
     if n2 == n1:  # reduced costs, same optimum: SciPy's solver is 15% faster on them (FAUST: 6.5 -> 5.5 s)
         cost -= cost.min(axis=1, keepdims=True)
         cost -= cost.min(axis=0, keepdims=True)
     if n2 <= n1:
-        rows, cols = linear_sum_assignment(cost)
+        rows, cols = linear_assignment(cost)
         p2p[rows] = cols
     else:
-        sources, targets = linear_sum_assignment(cost.T)
+        sources, targets = linear_assignment(cost.T)
         p2p[:] = np.argmin(cost, axis=1)
         p2p[targets] = sources
     return p2p
@@ -265,6 +322,6 @@ def nearby_assignment(queries: np.ndarray, points: np.ndarray, block_size: int =
         if len(mine) == 0:
             continue
         cost = cdist(queries[ids], points[mine], "sqeuclidean")
-        rows, cols = linear_sum_assignment(cost)
+        rows, cols = linear_assignment(cost)
         p2p[ids[rows]] = mine[cols]
     return p2p

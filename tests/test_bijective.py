@@ -6,11 +6,20 @@ and a bumpy blob with a smooth deformation of it (same vertex numbering, so the 
 
 import numpy as np
 import pytest
+from scipy.optimize import linear_sum_assignment
+from scipy.spatial.distance import cdist
 
-import core
+import core.bijective
 from core import MatchOptions, VolFMapsError, match
 from core.basis import eigen_basis
-from core.bijective import assignment_map, bijective_refine, inverse_map, nearby_assignment
+from core.bijective import (
+    assignment_map,
+    bijective_refine,
+    inverse_map,
+    linear_assignment,
+    nearby_assignment,
+    squared_distances,
+)
 from core.metrics import coverage
 from core.operators import surface_mass
 from core.pointmap import fmap_to_pointmap, pointmap_to_fmap
@@ -43,6 +52,26 @@ def test_assignment_of_unequal_sizes_is_one_to_one_on_the_smaller_side():
     assert more.shape == (260,) and len(np.unique(more)) == 200
     fewer = assignment_map(np.eye(6), phi1, rng.normal(size=(150, 6)))  # distinct images
     assert fewer.shape == (150,) and len(np.unique(fewer)) == 150 and fewer.max() < 200
+
+
+def test_lapx_solver_is_used_and_finds_scipys_optimum_on_square_rectangular_and_tied_costs():
+    assert core.bijective._lapjvh is not None, "lapx is in requirements/: the one-to-one rounds should use it"
+    rng = np.random.default_rng(5)
+    tied = np.repeat(rng.integers(0, 4, size=(1, 60)), 60, axis=0).astype(float)  # many optima
+    for cost in (rng.random((300, 300)), rng.random((40, 70)), rng.random((70, 40)), tied,
+                 squared_distances(rng.normal(size=(200, 6)), rng.normal(size=(200, 6)))):
+        rows, cols = linear_assignment(cost)
+        ref_rows, ref_cols = linear_sum_assignment(cost)
+        assert len(rows) == min(cost.shape) and np.array_equal(rows, np.sort(rows))
+        assert len(np.unique(cols)) == len(cols)
+        assert cost[rows, cols].sum() == pytest.approx(cost[ref_rows, ref_cols].sum(), rel=1e-12, abs=1e-12)
+
+
+def test_squared_distances_agree_with_cdist():
+    rng = np.random.default_rng(6)
+    q, p = rng.normal(size=(50, 120)), 3.0 + rng.normal(size=(70, 120))
+    ref = cdist(q, p, "sqeuclidean")
+    assert np.abs(squared_distances(q, p) - ref).max() < 1e-11 * ref.max()
 
 
 def test_inverse_map_uses_preimages_and_falls_back_elsewhere():

@@ -7,8 +7,8 @@ one interpreter, so every platform gets two zips with their own ``blender_versio
     dist/volfmaps-0.1.0-blender5.1-linux_x64.zip     (cp313 wheels, Blender 5.1 and later)
     ... windows_x64, macos_arm64
 
-Wheels (scipy, pytetwild, fast-simplification, threadpoolctl; never numpy, which Blender ships) come from PyPI with
-``pip download --only-binary``. Each zip is built and then validated with Blender's own
+Wheels (scipy, pytetwild, fast-simplification, lapx, threadpoolctl; never numpy, which Blender ships) come
+from PyPI with ``pip download --only-binary``. Each zip is built and then validated with Blender's own
 ``blender_ext.py`` from the bpy wheel of the running interpreter.
 
     python tools/build_extension.py [--platforms linux-x64 ...] [--variants 4.2 5.1] [--out dist]
@@ -37,7 +37,7 @@ PLATFORMS = {
     "macos-arm64": ["macosx_15_0_arm64", "macosx_11_0_arm64"],  # pytetwild 0.4.2: macOS 15 arm64 wheels only
 }
 PURE = ["threadpoolctl==3.6.0"]
-COMPILED = ["pytetwild==0.4.2", "fast-simplification==0.2.0"]
+COMPILED = ["pytetwild==0.4.2", "fast-simplification==0.2.0", "lapx==0.11.1"]
 SOURCES = ["__init__.py", "blender_manifest.toml", "core", "volfmaps_addon"]
 
 

@@ -19,7 +19,7 @@ os.environ["BLENDER_USER_RESOURCES"] = tempfile.mkdtemp(prefix="volfmaps_pkg_")
 
 def main() -> int:
     zip_path = Path(sys.argv[1]).resolve()
-    for name in ("scipy", "pytetwild", "threadpoolctl"):
+    for name in ("scipy", "pytetwild", "threadpoolctl", "lap"):
         try:
             __import__(name)
         except ImportError:
@@ -78,6 +78,12 @@ def main() -> int:
 
     if ".local" not in fast_simplification.__file__ and "extensions" not in fast_simplification.__file__:
         print("FAIL: fast_simplification did not come from the extension's bundled wheels")
+        return 1
+    import lap
+    from bl_ext.user_default.volfmaps.core import bijective
+
+    if ("extensions" not in lap.__file__ and ".local" not in lap.__file__) or bijective._lapjvh is None:
+        print(f"FAIL: the bundled lapx is not what the one-to-one rounds solve with ({lap.__file__})")
         return 1
     report = json.loads(s.last_report)
     if "decimate" not in report["timings"] or \
