@@ -352,10 +352,11 @@ class MatchResult:
     extrapolated_volume : TetMesh or None
         The source tet mesh fitted to the target boundary and extended inside (Alg. 2).
     diagnostics : dict
-        Timings per stage (s), sizes, ||C||_O, ||C||_L, flipped tets and volume ratios, and
-        ``surface_orientation_reversed``: the share of the target surface the surface map mirrors
-        (:func:`core.metrics.orientation_reversal`; above about 0.25 the map is partly flipped
-        left/right: add landmarks, or use ``k_init=40, orientation_weight=0.01``).
+        Timings per stage (s; ``timings["all_candidates"]``: every initial map tried and its ZoomOut, the
+        other stages are the kept candidate's and the steps after it), sizes, ||C||_O, ||C||_L, flipped
+        tets and volume ratios, and ``surface_orientation_reversed``: the share of the target surface the
+        surface map mirrors (:func:`core.metrics.orientation_reversal`; above about 0.25 the map is partly
+        flipped left/right: add landmarks, or use ``k_init=40, orientation_weight=0.01``).
     lbo_bases : (Basis, Basis) or None
         The Laplace-Beltrami bases of the two domains (the same objects as ``source_basis`` and
         ``target_basis`` for ``basis="lbo"``).
@@ -581,7 +582,9 @@ def match(
         # the surface correspondence needs no tets: fTetWild runs meanwhile, in its child processes
         volumes = _BackgroundTetrahedralization([source, target], options, cancel, cache)
     try:
+        start = time.perf_counter()
         result, options = _estimate(source, target, options, given.k_init is None, report.sub(0.0, 0.75), cache)
+        result.diagnostics["timings"]["all_candidates"] = round(time.perf_counter() - start, 4)
         _refine_one_to_one(result, options, report.sub(0.75, 0.9))
         _cover_source(result, options, report, 0.9)
         if volumes is not None:

@@ -49,6 +49,8 @@ def test_the_kept_initial_map_is_the_most_self_consistent_and_fixes_a_widened_bo
     unmirrored = {k: v["laplacian_commutativity"] * v["cycle_distance"] for k, v in selection.items()
                   if v["orientation_reversed"] <= metrics.MIRRORED_SHARE}
     assert best.diagnostics["options"]["k_init"] == int(min(unmirrored, key=unmirrored.get))
+    timings = best.diagnostics["timings"]  # the wall time of all candidates encloses the kept one's stages
+    assert timings["all_candidates"] >= timings["eigenbasis"] + timings["initial_map"] + timings["zoomout"]
     single = match(source[0], target, MatchOptions(transfer_volume=False, multi_start=False), cache=cache)
     assert _error(best, source, truth) < 0.04
     assert _error(single, source, truth) > 1.4 * _error(best, source, truth)
