@@ -2,7 +2,7 @@
 
 Nearest-neighbour point maps are many-to-one: on FAUST 089 -> 090 the product's map hits 87% of the source
 and leaves the rest unmatched. Here each point-map step is a linear assignment (every target vertex its own
-source vertex, minimising the summed squared spectral distances; :func:`scipy.optimize.linear_sum_assignment`),
+source vertex, minimising the summed squared spectral distances; :func:`linear_assignment`),
 and the functional map is fitted again from it, as in ZoomOut at a fixed size. Bijectivity is the constraint
 that Discrete Optimization (Ren et al. 2021) and BCICP (Ren et al. 2018) add softly; an exact assignment gives
 it in full, and iterating it improves the map itself.
@@ -18,12 +18,15 @@ iteration  automatic (m)  5 landmarks (m)  coverage
 6          0.0158                          100%
 =========  =============  ===============  ========
 
-Why SciPy's dense solver and not a sparse one: on the same problem, SciPy's sparse
+Why a dense solver and not a sparse one: on the same problem, SciPy's sparse
 ``min_weight_full_bipartite_matching`` on 15 candidates per vertex did not finish in 120 s, ``lap.lapmod``
 returned maps twice as wrong (its candidate graph lacked a perfect matching), a hand-written auction had not
-converged after 100,000 rounds, and the dense ``lap.lapjv`` took 61 s. The dense SciPy solver takes 6-10 s at
-6,890 vertices; its costs are an ``n2 x n1`` float64 array, so the refinement runs only up to
-:data:`MAX_ASSIGNMENT_CELLS` (larger inputs are matched on proxies by default, :mod:`core.proxy`).
+converged after 100,000 rounds, and the dense ``lap.lapjv`` took 61 s. Among dense solvers, lapx 0.11's
+``lapjvh`` (bundled with the extension) finds the same optimum as SciPy's in 4.0-4.5 s against 5.4-7.2 s at
+6,890 vertices (lapx's ``lapjvc`` 10 s, ``lapjvs`` 39 s, ``lapjvx`` 93 s); :func:`linear_assignment` uses it
+when installed and SciPy otherwise. A round costs about 4.5 s there; its costs are an ``n2 x n1`` float64
+array, so the refinement runs only up to :data:`MAX_ASSIGNMENT_CELLS` (larger inputs are matched on proxies by
+default, :mod:`core.proxy`).
 """
 
 from __future__ import annotations
@@ -70,7 +73,7 @@ def assignment_map(
         Corresponding functions appended to both embeddings (landmark constraints), as in
         :func:`core.pointmap.fmap_to_pointmap`.
     child_process : bool
-        Solve in a child process (:mod:`core.child_process`): SciPy's solver cannot be interrupted (6-10 s
+        Solve in a child process (:mod:`core.child_process`): the solver cannot be interrupted (4-5 s
         at 6,890 vertices), so a cancel then ends the child within 0.1 s instead of waiting for it.
     report : Reporter, optional
         Its cancel flag is honoured before the solve and, with ``child_process``, during it.
@@ -110,7 +113,7 @@ def linear_assignment(cost: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
     Parameters
     ----------
     cost : (n, m) float ndarray
-        Finite costs.
+        Finite costs (:class:`~core.errors.VolFMapsError` otherwise).
 
     Returns
     -------
@@ -118,6 +121,9 @@ def linear_assignment(cost: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         Row ``rows[i]`` is assigned column ``cols[i]``; ``rows`` ascending.
     """
     cost = np.asarray(cost, dtype=np.float64)
+    if not np.isfinite(cost).all():  # lapjvh's result is undefined on them; SciPy's error names no cause
+        raise VolFMapsError("the one-to-one assignment got non-finite costs (a NaN or infinite spectral "
+                            "embedding: check the meshes for degenerate parts, or set bijective_iterations=0)")
     if _lapjvh is None or min(cost.shape) == 0:
         rows, cols = linear_sum_assignment(cost)
         return rows.astype(np.int64), cols.astype(np.int64)
@@ -156,7 +162,7 @@ def _assign(queries: np.ndarray, points: np.ndarray) -> np.ndarray:
     n1, n2 = len(points), len(queries)
     cost = squared_distances(queries, points)
     p2p = np.empty(n2, dtype=np.int64)
-    if n2 == n1:  # reduced costs, same optimum: SciPy's solver is 15% faster on them (FAUST: 6.5 -> 5.5 s)
+    if n2 == n1:  # reduced costs, same optimum: 15% faster for SciPy's solver (FAUST: 6.5 -> 5.5 s), 8% for lapjvh
         cost -= cost.min(axis=1, keepdims=True)
         cost -= cost.min(axis=0, keepdims=True)
     if n2 <= n1:
@@ -220,7 +226,7 @@ def bijective_refine(
         Lumped masses of shape 2's vertices: the fit is ``argmin_C sum_i w_i |C^T phi2_i - phi1_p(i)|^2``
         (for a mass-orthonormal basis, ``Phi2^T A2 Phi1[p]`` as in ZoomOut).
     iterations : int
-        Assignments (each 6-10 s at 6,890 vertices). At least 1.
+        Assignments (each about 4.5 s at 6,890 vertices). At least 1.
     features1, features2 : optional
         See :func:`assignment_map`.
     progress, cancel

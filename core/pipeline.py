@@ -160,10 +160,9 @@ class MatchOptions:
         mesh (:func:`shared_mesh`: same vertices and faces, a fitted template, where a bijection is the truth),
         else 0; 0 in :meth:`paper`. Tet pairs sharing one mesh also get a one-to-one volume map.
         FAUST 089 -> 090: automatic 0.0136 -> 0.0085 m (from the 10 x 10 start; 0.0203 -> 0.0158 m from the
-        40 x 40 one), 5 landmarks 0.0164 -> 0.0085 m, coverage 87% ->
-        100%, 8-14 s per round at 6,890 vertices. Between differently meshed shapes a bijection is not
-        the truth and it made maps worse (FAUST_r 0.0125 -> 0.0356, TOSCA dog on proxies 0.0245 ->
-        0.0501; ``docs/matching.md``).
+        40 x 40 one), 5 landmarks 0.0164 -> 0.0085 m, coverage 87% -> 100%, about 4.5 s per round at 6,890
+        vertices (lapx's solver). Between differently meshed shapes a bijection is not the truth and it made
+        maps worse (FAUST_r 0.0125 -> 0.0356, TOSCA dog on proxies 0.0245 -> 0.0501; ``docs/matching.md``).
     full_coverage : bool
         Make the surface map cover the source when the two surfaces do not share one mesh (default False):
         each source vertex is placed on the target by the precise map (:meth:`MatchResult.source_surface_points`),
@@ -181,7 +180,7 @@ class MatchOptions:
         same Python (default True):
         a crash in the native solvers becomes a :class:`core.ChildProcessFailed` instead of
         ending the process (in Blender, the artist's session), a cancel ends them within 0.1 s (an assignment
-        in process runs 6-10 s at 6,890 vertices before a cancel is seen), and the two eigen-solves use both
+        in process runs 4-5 s at 6,890 vertices before a cancel is seen), and the two eigen-solves use both
         cores. False solves them here, one after the other. fTetWild always runs in a child.
     fit_map_size : bool
         When the meshes have fewer vertices than ``k_final`` needs: lower ``k_final`` (and ``k_init``) to what

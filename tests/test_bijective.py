@@ -67,6 +67,13 @@ def test_lapx_solver_is_used_and_finds_scipys_optimum_on_square_rectangular_and_
         assert cost[rows, cols].sum() == pytest.approx(cost[ref_rows, ref_cols].sum(), rel=1e-12, abs=1e-12)
 
 
+def test_non_finite_assignment_costs_get_a_clear_error():
+    cost = np.ones((4, 4))
+    cost[1, 2] = np.nan
+    with pytest.raises(VolFMapsError, match="non-finite"):
+        linear_assignment(cost)
+
+
 def test_squared_distances_agree_with_cdist():
     rng = np.random.default_rng(6)
     q, p = rng.normal(size=(50, 120)), 3.0 + rng.normal(size=(70, 120))
