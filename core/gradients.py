@@ -120,6 +120,10 @@ def orientation_operator(
     return basis_functions.T @ (_element_to_vertex(mesh) @ dphi)
 
 
+#: Elements x functions x descriptors per product in :func:`orientation_operators` (32 MB of float64).
+_GROUP_ELEMENTS = 4_000_000
+
+
 def orientation_operators(
     mesh: TriMesh | TetMesh,
     basis_functions: np.ndarray,
@@ -128,9 +132,10 @@ def orientation_operators(
 ) -> np.ndarray:
     """:func:`orientation_operator` of many descriptors at once, sharing the basis gradients.
 
-    The basis functions' gradients and their element-to-vertex weighting are computed once (the
-    per-descriptor calls recompute them every time: on FAUST, 10 descriptors took 0.8 s this way
-    against 0.08 s).
+    The basis functions' gradients and their element-to-vertex weighting are computed once, on a
+    contiguous copy (the per-descriptor calls recompute them every time, on the strided slice the pipeline
+    passes: on FAUST, 10 descriptors and 40 functions took 2.5 s that way against 0.6 s, measured with the
+    test suite running beside).
 
     Parameters
     ----------
@@ -163,5 +168,11 @@ def orientation_operators(
     grad_phi = np.stack([g @ basis_functions for g in grads], axis=1)  # (m, 3, k)
     weighted = _element_to_vertex(mesh).T @ basis_functions  # (m, k): phi^T E2V = weighted^T
     m, k, d = len(u), basis_functions.shape[1], u.shape[2]
-    directional = sum(u[:, c, :, None] * grad_phi[:, c, None, :] for c in range(3))  # (m, d, k)
-    return (weighted.T @ directional.reshape(m, d * k)).reshape(k, d, k).transpose(1, 0, 2)
+    out = np.empty((d, k, k))
+    group = max(1, _GROUP_ELEMENTS // max(m * k, 1))  # descriptors per product: bounded memory on big tet meshes
+    for start in range(0, d, group):
+        part = u[:, :, start:start + group]
+        directional = sum(part[:, c, :, None] * grad_phi[:, c, None, :] for c in range(3))  # (m, g, k)
+        g = part.shape[2]
+        out[start:start + g] = (weighted.T @ directional.reshape(m, g * k)).reshape(k, g, k).transpose(1, 0, 2)
+    return out

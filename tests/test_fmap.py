@@ -4,7 +4,7 @@ import numpy as np
 import pytest
 from scipy.optimize import check_grad
 
-from core import MatchOptions, TetMesh, TriMesh, VolFMapsError, cmh_basis, eigen_basis, match, metrics
+from core import MatchOptions, TetMesh, TriMesh, VolFMapsError, cmh_basis, eigen_basis, gradients, match, metrics
 from core.descriptors import hks, wkm, wks
 from core.fmap import FmapEnergyWeights, _energy_and_grad, fmap_energy_terms
 from core.gradients import gradient_operator, orientation_operator, orientation_operators
@@ -95,7 +95,9 @@ def test_orientation_operator_flips_sign_under_reflection():
     assert len(gradient_operator(icosphere(1))) == 3
 
 
-def test_batched_orientation_operators_equal_the_single_ones():
+@pytest.mark.parametrize("group_elements", [4_000_000, 1])  # all descriptors in one product, or one each
+def test_batched_orientation_operators_equal_the_single_ones(monkeypatch, group_elements):
+    monkeypatch.setattr(gradients, "_GROUP_ELEMENTS", group_elements)
     rng = np.random.default_rng(3)
     surface = icosphere(2)
     surface = TriMesh(surface.vertices * [1.0, 0.7, 0.5], surface.faces)
