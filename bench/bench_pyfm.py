@@ -61,6 +61,12 @@ def main() -> None:
     if all("mean_error_m" in r for r in rows):
         print(f"error ratio ours / pyFM: {rows[1]['mean_error_m'] / rows[0]['mean_error_m']:.2f}; "
               f"time ratio: {rows[1]['seconds'] / rows[0]['seconds']:.2f}")
+    timings = rows[1].get("timings", {})
+    if timings:  # all_candidates encloses the kept candidate's eigenbasis, initial_map, zoomout and pointmaps
+        stages = [{"stage": k, "seconds": v} for k, v in timings.items() if isinstance(v, int | float)
+                  and not isinstance(v, bool)]
+        print("\nwhere our time goes (diagnostics['timings']; tetrahedralize runs alongside in child processes):")
+        print_table(stages, ["stage", "seconds"])
     print(f"wrote {write_results('pyfm', rows)}")
 
 
