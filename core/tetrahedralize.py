@@ -42,7 +42,7 @@ __all__ = [
 #: may end its optimisation passes before the mesh reaches the edge length (its results also vary from
 #: run to run, fTetWild issue #72): with 5 passes, 2 of 16 runs on a 642-vertex sphere at
 #: ``edge_length_fac=0.025`` stopped at 600 vertices instead of ~8,500; with 20 passes, none did, at no
-#: measurable cost on FAUST (3.3 s either way).
+#: measurable cost on FAUST (3.3 s either way), though it still happens rarely (one CI run of the tests).
 PRESETS: dict[str, dict] = {
     "draft": dict(edge_length_fac=0.05, epsilon=3e-3, stop_energy=50.0, num_opt_iter=20),
     "balanced": dict(edge_length_fac=0.03, epsilon=2e-3, stop_energy=50.0, num_opt_iter=20),

@@ -382,7 +382,13 @@ def test_edge_length_override_refines_the_tet_mesh_and_keys_the_cache():
         r = match(src, tgt, opts, cache=cache)
         sizes[fac] = r.diagnostics["sizes"]["source_tet_vertices"]
         assert "tetrahedralize" not in r.diagnostics["cache_hits"]  # a new resolution is a new entry
-    assert sizes[0.025] > 2 * sizes[None]  # draft's edge length is 0.05 of the diagonal
+    # draft's edge length is 0.05 of the diagonal: 389 tet vertices, 0.025 about 9,200. fTetWild may end its
+    # passes early (its issue #72; one CI run gave 502), so up to two more runs, each with a fresh cache
+    refined = [sizes[0.025]]
+    while refined[-1] <= 2 * sizes[None] and len(refined) < 3:
+        r = match(src, tgt, opts, cache={})
+        refined.append(r.diagnostics["sizes"]["source_tet_vertices"])
+    assert refined[-1] > 2 * sizes[None], refined
 
 
 def test_deform_with_surface_reproduces_an_affine_map_exactly():
