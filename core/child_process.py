@@ -52,12 +52,29 @@ def _over_limit(pid: int, elapsed: float, time_limit: float) -> bool:
     return cpu is None or cpu > time_limit or elapsed > WALL_BACKSTOP * time_limit
 
 
-def run_worker(argv: list[str], report: Reporter, time_limit: float | None, cwd: str) -> tuple[int, str]:
+def _lower_priority(pid: int, niceness: int) -> None:
+    """Make a just-started child ``niceness`` steps less urgent than this process (POSIX; at most 19).
+
+    Linux keeps a priority per thread and new threads inherit it, so this runs before the child's interpreter
+    has started any. Failing (the child already gone, a platform without it) changes nothing else.
+    """
+    if niceness <= 0 or not hasattr(os, "setpriority"):
+        return
+    try:
+        os.setpriority(os.PRIO_PROCESS, pid, min(19, os.getpriority(os.PRIO_PROCESS, 0) + int(niceness)))
+    except OSError:
+        pass
+
+
+def run_worker(argv: list[str], report: Reporter, time_limit: float | None, cwd: str,
+               niceness: int = 0) -> tuple[int, str]:
     """Run ``python argv...`` until it ends; kill it on cancel, on interrupt or after ``time_limit`` seconds.
 
     The limit counts the child's own work: after ``time_limit`` seconds a child that has used less CPU time (the
     machine is shared with other jobs, which slow it but do not make it hang) runs on until it has used that
     much, or until :data:`WALL_BACKSTOP` times the limit has passed (Linux; elsewhere the wall time decides).
+    With ``niceness`` above 0 the child runs at a lower CPU priority (POSIX: that many nice steps below this
+    process; Windows: below normal), so that this process's own work goes first when both want the cores.
 
     Returns
     -------
@@ -71,8 +88,10 @@ def run_worker(argv: list[str], report: Reporter, time_limit: float | None, cwd:
     """
     # the worker ends itself if this process dies without killing it (core/_parent_watch.py)
     env = dict(os.environ, PYTHONPATH=os.pathsep.join(p for p in sys.path if p), VOLFMAPS_PARENT_PID=str(os.getpid()))
+    flags = subprocess.BELOW_NORMAL_PRIORITY_CLASS if niceness > 0 and os.name == "nt" else 0
     proc = subprocess.Popen([sys.executable, *argv], cwd=cwd, env=env, stdin=subprocess.DEVNULL,
-                            stdout=subprocess.DEVNULL, stderr=subprocess.PIPE)
+                            stdout=subprocess.DEVNULL, stderr=subprocess.PIPE, creationflags=flags)
+    _lower_priority(proc.pid, niceness)
     started = time.perf_counter()
     try:
         while proc.poll() is None:

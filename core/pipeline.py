@@ -1124,7 +1124,8 @@ def _landmark_features(lbos: list, embeddings: list, landmarks: np.ndarray | Non
 class _BackgroundTetrahedralization:
     """Both shapes tetrahedralised in a thread (each fTetWild in its own child process) while the caller
     computes the surface correspondence; :meth:`stop` ends the children when the caller fails or is
-    cancelled."""
+    cancelled. The children run at a lower CPU priority: the correspondence, which the rest waits for, goes
+    first, and fTetWild takes the cores it leaves idle (the one-to-one rounds' solver uses one)."""
 
     def __init__(self, surfaces: list, options: MatchOptions, cancel: CancelFlag, cache) -> None:
         import threading
@@ -1140,7 +1141,8 @@ class _BackgroundTetrahedralization:
         def run() -> None:
             start = time.perf_counter()
             try:
-                self._value = _tetrahedralize_both(surfaces, options, Reporter(None, stopped), cache, self._hits)
+                self._value = _tetrahedralize_both(surfaces, options, Reporter(None, stopped), cache, self._hits,
+                                                   low_priority=True)
             except BaseException as exc:  # handed to the caller's thread by collect_into
                 self._error = exc
             self._seconds = time.perf_counter() - start
@@ -1183,8 +1185,10 @@ def _eigenbases(domains: list, n_eigen: int, options: MatchOptions, report: Repo
         return [f.result() for f in futures]
 
 
-def _tetrahedralize_both(surfaces: list, options: MatchOptions, report: Reporter, cache, hits: list) -> list:
-    """Both shapes' tet meshes, at the same time: each fTetWild runs in a child process of its own."""
+def _tetrahedralize_both(surfaces: list, options: MatchOptions, report: Reporter, cache, hits: list,
+                         low_priority: bool = False) -> list:
+    """Both shapes' tet meshes, at the same time: each fTetWild runs in a child process of its own
+    (``low_priority``: below the caller's, :func:`core.tetrahedralize.tetrahedralize`)."""
     from concurrent.futures import ThreadPoolExecutor
 
     def one(i: int):
@@ -1192,7 +1196,8 @@ def _tetrahedralize_both(surfaces: list, options: MatchOptions, report: Reporter
         sub = Reporter(None if report.progress is None else lambda f, m: report(0.5 * f + 0.5 * i, m),
                        report.cancel)
         return _cached(cache, key, hits, lambda: tetrahedralize(
-            surfaces[i], options.preset, progress=sub, edge_length_fac=options.edge_length_fac), sub.check)
+            surfaces[i], options.preset, progress=sub, low_priority=low_priority,
+            edge_length_fac=options.edge_length_fac), sub.check)
 
     with ThreadPoolExecutor(max_workers=2) as pool:
         futures = [pool.submit(one, i) for i in (0, 1)]

@@ -35,6 +35,7 @@ __all__ = [
     "tet_quality",
     "check_edge_length_fac",
     "MIN_EDGE_LENGTH_FAC",
+    "LOW_PRIORITY_NICENESS",
 ]
 
 #: fTetWild parameter presets. ``edge_length_fac`` is relative to the bounding-box diagonal,
@@ -83,7 +84,11 @@ def _time_limit(n_faces: int) -> float:
     return 60.0 + 0.002 * n_faces
 
 
-def _run_ftetwild(vertices: np.ndarray, faces: np.ndarray, options: dict, report: Reporter):
+#: Nice steps of a low-priority fTetWild child (``tetrahedralize(..., low_priority=True)``).
+LOW_PRIORITY_NICENESS = 15
+
+
+def _run_ftetwild(vertices: np.ndarray, faces: np.ndarray, options: dict, report: Reporter, niceness: int = 0):
     """fTetWild in a child process (``_ftetwild_worker.py``): (V, T) arrays, or a clear error."""
     import json
 
@@ -95,7 +100,7 @@ def _run_ftetwild(vertices: np.ndarray, faces: np.ndarray, options: dict, report
                  options=json.dumps({k: (v.item() if isinstance(v, np.generic) else v) for k, v in options.items()}))
         limit = _time_limit(len(faces))
         try:
-            code, last = run_worker([_WORKER, source, destination], report, limit, scratch)
+            code, last = run_worker([_WORKER, source, destination], report, limit, scratch, niceness)
         except TimeoutError:
             raise TetrahedralizationError(
                 f"fTetWild did not finish within {limit:.0f} s of computing on this {len(faces)}-face surface, far "
@@ -398,6 +403,7 @@ def tetrahedralize(
     *,
     progress: ProgressCallback | None = None,
     cancel: CancelFlag = None,
+    low_priority: bool = False,
     **ftetwild_options,
 ) -> tuple[TetMesh, SurfaceEmbedding]:
     """Tetrahedralise the interior of a (possibly messy) surface with fTetWild.
@@ -414,6 +420,11 @@ def tetrahedralize(
         See :mod:`core.progress`. fTetWild runs in a child process of this Python
         (``core/_ftetwild_worker.py``): a crash there becomes a :class:`TetrahedralizationError`, and a
         cancel ends the child within a tenth of a second.
+    low_priority : bool
+        Run the child at a lower CPU priority (:data:`LOW_PRIORITY_NICENESS` nice steps; below normal on
+        Windows), so that this process's own work goes first. :func:`core.match` does so while it
+        computes the surface correspondence meanwhile: FAUST 089 -> 090 on 2 cores, 61.6-66.0 s -> 49.5-53.7 s,
+        the same map. The tet mesh does not depend on it.
     **ftetwild_options
         Override any fTetWild option: ``edge_length_fac``, ``edge_length_abs``, ``epsilon``,
         ``stop_energy``, ``num_opt_iter``, ``coarsen``, ``optimize``, ``simplify``,
@@ -459,7 +470,8 @@ def tetrahedralize(
         options["edge_length_abs"] = float(options["edge_length_abs"]) / size
     report(0.05, "fTetWild: tetrahedralising (in a child process; cancel ends it)")
     start = time.perf_counter()
-    V, T = _run_ftetwild((clean.vertices - centre) / size, clean.faces, options, report)
+    V, T = _run_ftetwild((clean.vertices - centre) / size, clean.faces, options, report,
+                         LOW_PRIORITY_NICENESS if low_priority else 0)
     V = V * size + centre
     elapsed = time.perf_counter() - start
     report(0.85, "checking the tet mesh")

@@ -45,6 +45,40 @@ def test_a_crash_is_reported_and_a_cancel_ends_the_child(tmp_path):
         run_worker(["-c", "import time; time.sleep(60)"], Reporter(None, None), 0.3, str(tmp_path))
 
 
+@pytest.mark.skipif(not hasattr(os, "getpriority"), reason="nice values are POSIX")
+def test_a_low_priority_child_runs_below_this_process(tmp_path):
+    """The child reports its own nice value (its last stderr line): ``niceness`` steps below this process's, at most
+    19; 0 leaves it as this process's."""
+    script = ["-c", "import os, sys; sys.stderr.write(str(os.getpriority(os.PRIO_PROCESS, 0)))"]
+    mine = os.getpriority(os.PRIO_PROCESS, 0)
+    for niceness, expected in ((0, mine), (5, min(19, mine + 5)), (40, 19)):
+        code, last = run_worker(script, Reporter(None, None), None, str(tmp_path), niceness)
+        assert code == 0 and int(last) == expected
+
+
+def test_match_runs_its_background_ftetwild_at_low_priority(monkeypatch):
+    """While core.match computes the surface correspondence, fTetWild runs at lower priority (FAUST on 2 cores:
+    about 12 s faster, the same map); tetrahedralize() called directly does not."""
+    import importlib
+
+    tetrahedralization = importlib.import_module("core.tetrahedralize")  # the module, not core.tetrahedralize()
+    seen = []
+    original = tetrahedralization._run_ftetwild
+
+    def recording(vertices, faces, options, report, niceness=0):
+        seen.append(niceness)
+        return original(vertices, faces, options, report, niceness)
+
+    monkeypatch.setattr(tetrahedralization, "_run_ftetwild", recording)
+    sphere = icosphere(2)
+    ellipsoid = type(sphere)(sphere.vertices * [1.2, 1.0, 0.8], sphere.faces)
+    r = match(sphere, ellipsoid, MatchOptions(n_eigen=30, k_final=20, preset="draft"))
+    assert r.transferred_volume is not None and r.diagnostics["timings"]["tetrahedralize_overlapped"]
+    assert seen == [tetrahedralization.LOW_PRIORITY_NICENESS] * 2
+    tetrahedralization.tetrahedralize(sphere, "draft")
+    assert seen[-1] == 0
+
+
 @pytest.mark.skipif(not os.path.exists("/proc/self/stat"), reason="CPU time of a child is read from /proc (Linux)")
 def test_the_time_limit_counts_the_childs_own_work(tmp_path):
     """A child that computes is stopped once it has used the limit; one that waits (as a job starved by a busy
