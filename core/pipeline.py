@@ -660,12 +660,19 @@ def _match_on_proxies(source: TriMesh, target: TriMesh, given: MatchOptions, opt
 
 
 def shared_mesh(a: TriMesh | TetMesh, b: TriMesh | TetMesh) -> bool:
-    """Whether two meshes share one mesh (same vertex count and the same faces or tets, in order): a template
-    fitted to two shapes, where a one-to-one map is the truth. Equal vertex counts alone are not enough: FAUST_r's
-    remeshed bodies have 5,000 vertices each, and forcing a bijection there made the map worse (0.0125 ->
-    0.0356)."""
+    """Whether two meshes share one mesh (same vertex count and the same faces or tets on the same vertex
+    numbers): a template fitted to two shapes, where a one-to-one map is the truth. Equal vertex counts alone are
+    not enough: FAUST_r's remeshed bodies have 5,000 vertices each, and forcing a bijection there made the map
+    worse (0.0125 -> 0.0356). The cells may come in another order and their vertices in another order within a
+    cell: orienting a deformed copy whose deformation inverted some tets (:meth:`TetMesh.oriented`) swaps two
+    vertices of each of those, which also reorders and rewinds its boundary faces, and it is still the same mesh
+    (FAUST 090 -> 089 carried through its volume: 65 of 7,977 tets inverted)."""
     cells = [m.faces if isinstance(m, TriMesh) else m.tets for m in (a, b)]
-    return a.n_vertices == b.n_vertices and cells[0].shape == cells[1].shape and np.array_equal(*cells)
+    if a.n_vertices != b.n_vertices or cells[0].shape != cells[1].shape:
+        return False
+    canonical = [np.sort(c, axis=1) for c in cells]
+    canonical = [c[np.lexsort(c.T[::-1])] for c in canonical]
+    return bool(np.array_equal(*canonical))
 
 
 #: The one-to-one refinement runs when ZoomOut's map already uses this share of the vertices. Measured: FAUST

@@ -135,10 +135,35 @@ def test_match_defaults_refine_one_to_one_and_paper_does_not(blob_pair):
     finer = core.shapes.subdivide(target, 1)
     skipped = match(source, finer, MatchOptions(**opts)).diagnostics["one_to_one"]
     assert skipped["iterations"] == 0 and "different meshes" in skipped["skipped"]
-    # equal vertex counts with other faces (a remeshing, as FAUST_r) are not one mesh
+    # equal vertex counts with other faces (a remeshing, as FAUST_r) are not one mesh; the same faces listed in
+    # another order and rewound are
     from core.pipeline import shared_mesh
 
-    assert shared_mesh(source, target) and not shared_mesh(source, core.TriMesh(target.vertices, target.faces[::-1]))
+    renumbered = np.random.default_rng(0).permutation(target.n_vertices)[target.faces]
+    assert shared_mesh(source, target) and not shared_mesh(source, core.TriMesh(target.vertices, renumbered))
+    assert shared_mesh(source, core.TriMesh(target.vertices, target.faces[::-1, ::-1]))
+
+
+def test_a_deformed_copy_with_inverted_tets_still_shares_the_mesh():
+    """Orienting a copy whose deformation inverted some tets swaps two vertices of each and reorders and rewinds
+    its boundary faces: it is still the same mesh, for the tets and for their boundary surfaces (a FAUST body
+    carried through its volume, 65 of 7,977 tets inverted: the one-to-one rounds then ran and the default map's
+    error fell from 0.655 to 0.060)."""
+    from core.pipeline import shared_mesh
+    from core.shapes import ball_tet_mesh
+
+    ball = ball_tet_mesh(4)
+    boundary = ball.boundary.vertex_ids
+    folded = ball.vertices.copy()
+    folded[boundary[:5]] *= 0.2  # five boundary vertices pulled deep inside: their tets invert
+    copy = core.TetMesh(folded, ball.tets)
+    assert (copy.signed_volumes < 0).sum() > 5
+    a, b = ball.oriented(), copy.oriented()
+    assert not np.array_equal(a.tets, b.tets) and shared_mesh(a, b)
+    assert not np.array_equal(a.boundary.surface.faces, b.boundary.surface.faces)
+    assert shared_mesh(a.boundary.surface, b.boundary.surface)
+    renumbered = np.random.default_rng(1).permutation(ball.n_vertices)[ball.tets]
+    assert not shared_mesh(a, core.TetMesh(ball.vertices, renumbered))
 
 
 @pytest.mark.parametrize("value", [-1, "3", 2.5, True])
