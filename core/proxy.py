@@ -245,7 +245,8 @@ def carry_proxy(proxy: TriMesh, surface: TriMesh, pose: TriMesh) -> tuple[TriMes
     proxy : TriMesh
         Near ``surface`` (its decimation).
     surface, pose : TriMesh
-        The same faces; different vertex positions.
+        The same faces (:func:`core.pipeline.shared_mesh`: ``pose``'s may be listed in another order or
+        rewound; ``surface``'s are used for both); different vertex positions.
 
     Returns
     -------
@@ -263,8 +264,9 @@ def carry_proxy(proxy: TriMesh, surface: TriMesh, pose: TriMesh) -> tuple[TriMes
     face, weights, _ = _locate(proxy.vertices, on_surface)
     carried = TriMesh(np.einsum("mk,mkd->md", weights, pose.vertices[surface.faces[face]]), proxy.faces)
     centroid_face, _, _ = _locate(proxy.vertices[proxy.faces].mean(axis=1), on_surface)
+    # pose's normals on surface's face list: pose may list the same faces in another order
     facing = np.einsum("ij,ij->i", _face_normals(carried.vertices, carried.faces),
-                       _face_normals(pose.vertices, pose.faces)[centroid_face])
+                       _face_normals(pose.vertices, surface.faces)[centroid_face])
     area = proxy.face_areas
     return carried, float(area[facing < 0].sum() / max(area.sum(), 1e-300))
 

@@ -94,6 +94,10 @@ def test_shapes_sharing_a_mesh_get_proxies_sharing_a_mesh(pair, monkeypatch):
     assert locate_on_surface(proxies[1].surface.vertices, target)[2].max() < 1e-9
     _, folded = carry_proxy(proxies[0].surface, source, target)
     assert folded < 0.005
+    # the same faces listed in another order and rewound: the same mesh, carried alike
+    relisted = core.TriMesh(target.vertices, target.faces[::-1, ::-1])
+    assert carry_proxy(proxies[0].surface, source, relisted)[1] == folded
+    assert shared_mesh(*(p.surface for p in make_proxies(source, relisted, 2000)))
     scrambled = core.TriMesh(target.vertices[np.random.default_rng(0).permutation(target.n_vertices)], target.faces)
     assert carry_proxy(proxies[0].surface, source, scrambled)[1] > MAX_CARRIED_FOLDED
     monkeypatch.setattr(core.proxy, "MAX_CARRIED_FOLDED", -1.0)  # as if it folded: decimated on its own
