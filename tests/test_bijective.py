@@ -214,19 +214,21 @@ def _blob(u: np.ndarray) -> np.ndarray:
 
 
 def test_full_coverage_covers_a_differently_sampled_source_at_little_cost():
-    """The blob on an ico sphere, and the blob deformed on the same sphere rotated (so its vertices sample other
-    points of the shape, and its faces differ): the snapped truth is each target vertex's nearest source vertex
-    on the sphere. Without ``full_coverage`` the map leaves a sixth of the source unused (83%); with it over 99%
-    is used, and the error grows by 3% (0.107 -> 0.110, on a shape about 3.8 long)."""
+    """The blob on an ico sphere, and the blob deformed on the same sphere rotated and renumbered (so its vertices
+    sample other points of the shape, and its faces are not the source's): the snapped truth is each target
+    vertex's nearest source vertex on the sphere. Without ``full_coverage`` the map leaves a sixth of the source
+    unused (82% used); with it over 99% is used, at the same error (0.129 -> 0.128, on a shape about 3.8 long)."""
     from scipy.spatial import cKDTree
     from scipy.spatial.transform import Rotation
 
     sphere = icosphere(4)  # 2,562 vertices
     u1 = sphere.vertices
-    u2 = Rotation.from_rotvec([0.3, 0.5, 0.2]).apply(u1)
+    order = np.random.default_rng(0).permutation(len(u1))  # target vertex j: the rotated sphere's vertex order[j]
+    u2 = Rotation.from_rotvec([0.3, 0.5, 0.2]).apply(u1)[order]
     source = core.TriMesh(_blob(u1), sphere.faces)
     bx, by, bz = _blob(u2).T
-    target = core.TriMesh(np.column_stack([bx, by + 0.25 * bx**2, bz + 0.1 * np.sin(2 * by)]), sphere.faces[::-1])
+    target = core.TriMesh(np.column_stack([bx, by + 0.25 * bx**2, bz + 0.1 * np.sin(2 * by)]),
+                          np.argsort(order)[sphere.faces])
     truth = cKDTree(u1).query(u2)[1]
     lm_t = np.array([0, 300, 900, 1500, 2100, 2500])
     opts = dict(correspondence="landmarks", landmarks=np.column_stack([truth[lm_t], lm_t]), transfer_volume=False,
