@@ -18,15 +18,17 @@ iteration  automatic (m)  5 landmarks (m)  coverage
 6          0.0158                          100%
 =========  =============  ===============  ========
 
-Why a dense solver and not a sparse one: on the same problem, SciPy's sparse
-``min_weight_full_bipartite_matching`` on 15 candidates per vertex did not finish in 120 s, ``lap.lapmod``
-returned maps twice as wrong (its candidate graph lacked a perfect matching), a hand-written auction had not
-converged after 100,000 rounds, and the dense ``lap.lapjv`` took 61 s. Among dense solvers, lapx 0.11's
-``lapjvh`` (bundled with the extension) finds the same optimum as SciPy's in 4.0-4.5 s against 5.4-7.2 s at
-6,890 vertices (lapx's ``lapjvc`` 10 s, ``lapjvs`` 39 s, ``lapjvx`` 93 s); :func:`linear_assignment` uses it
-when installed and SciPy otherwise. A round costs about 4.5 s there; its costs are an ``n2 x n1`` float64
-array, so the refinement runs only up to :data:`MAX_ASSIGNMENT_CELLS` (larger inputs are matched on proxies by
-default, :mod:`core.proxy`).
+Dense and sparse solvers: on the same problem, SciPy's sparse ``min_weight_full_bipartite_matching`` on 15
+candidates per vertex did not finish in 120 s, a hand-written auction had not converged after 100,000 rounds,
+and the dense ``lap.lapjv`` took 61 s. Among dense solvers, lapx 0.11's ``lapjvh`` (bundled with the extension)
+finds the same optimum as SciPy's in 4.0-4.5 s against 5.4-7.2 s at 6,890 vertices (lapx's ``lapjvc`` 10 s,
+``lapjvs`` 39 s, ``lapjvx`` 93 s); :func:`linear_assignment` uses it when installed and SciPy otherwise.
+lapx's sparse ``lapmod`` had returned maps twice as wrong on plain nearest-neighbour candidates, whose graph
+lacked a one-to-one map; with the previous round's map added to the candidates (:func:`sparse_assignment`) one
+always exists, and six rounds on about 50 candidates each way take 14 s on FAUST against the dense rounds'
+27 s, at 0.00854 m against 0.00851 m (the refinement's default, :data:`ASSIGNMENT_CANDIDATES`). The costs are
+an ``n2 x n1`` float64 array either way, so the refinement runs only up to :data:`MAX_ASSIGNMENT_CELLS`
+(larger inputs are matched on proxies by default, :mod:`core.proxy`).
 """
 
 from __future__ import annotations
@@ -43,13 +45,29 @@ try:  # lapx (bundled with the extension): the same optimum as SciPy's solver, i
     from lap import lapjvh as _lapjvh
 except ImportError:  # another package named ``lap``, or none: SciPy's solver
     _lapjvh = None
+try:  # lapx's sparse Jonker-Volgenant solver (LAPMOD): square problems only
+    from lap import lapmod as _lapmod
+except ImportError:
+    _lapmod = None
 
-__all__ = ["MAX_ASSIGNMENT_CELLS", "assignment_map", "bijective_refine", "inverse_map", "linear_assignment",
-           "nearby_assignment", "squared_distances"]
+__all__ = ["MAX_ASSIGNMENT_CELLS", "ASSIGNMENT_CANDIDATES", "assignment_map", "bijective_refine", "candidate_graph",
+           "inverse_map", "linear_assignment", "nearby_assignment", "sparse_assignment", "squared_distances",
+           "to_permutation"]
 
 #: Largest ``n_target * n_source`` the refinement assigns (costs of 8 bytes each: 1.3 GB at the limit;
 #: two 12,000-vertex shapes). The default working resolution (8,000) keeps below it.
 MAX_ASSIGNMENT_CELLS = 160_000_000
+
+#: Candidate partners per vertex of the sparse assignment (:func:`candidate_graph`): each target vertex's
+#: nearest source vertices in the spectral embedding and each source vertex's nearest target vertices, about
+#: this many each way. On FAUST 089 -> 090's six rounds (automatic, from the product's ZoomOut map): 20 gave
+#: 0.0120 m, 30 0.0100 m, 40 0.00858 m, 50 0.00854 m, 60 0.00859 m, the dense assignment 0.00851 m; 40-60 took
+#: 14 s, the dense rounds 27 s (``docs/matching.md``).
+ASSIGNMENT_CANDIDATES = 50
+
+#: Rows sampled to estimate each source vertex's candidate distance (a strided sample; reading a column of the
+#: row-major costs is slow).
+_COLUMN_SAMPLE_ROWS = 2048
 
 
 def assignment_map(
@@ -60,6 +78,8 @@ def assignment_map(
     features2: np.ndarray | None = None,
     child_process: bool = False,
     report: Reporter | None = None,
+    candidates: int | None = None,
+    backbone: np.ndarray | None = None,
 ) -> np.ndarray:
     """One-to-one point map of a functional map: a linear assignment in the spectral embedding.
 
@@ -77,6 +97,12 @@ def assignment_map(
         at 6,890 vertices), so a cancel then ends the child within 0.1 s instead of waiting for it.
     report : Reporter, optional
         Its cancel flag is honoured before the solve and, with ``child_process``, during it.
+    candidates : int, optional
+        Solve the assignment on about this many candidate partners per vertex (:func:`sparse_assignment`)
+        instead of all of them; only for ``n1 == n2`` and with a ``backbone``. None: the dense assignment.
+    backbone : (n2,) int ndarray, optional
+        A permutation of the source vertices (e.g. the previous assignment) whose pairs join the candidates,
+        so that a one-to-one map exists among them.
 
     Returns
     -------
@@ -94,12 +120,16 @@ def assignment_map(
     queries, points = spectral_embeddings(C_12, phi1, phi2, features1, features2)
     report = report or Reporter(None, None)
     report.check()
-    if not child_process:
-        return _assign(queries, points)
+    sparse = candidates is not None and backbone is not None and n1 == n2
+    arrays = {"queries": queries, "points": points}
+    if sparse:
+        arrays["backbone"] = np.asarray(backbone, dtype=np.int64)
+    options = {"candidates": int(candidates)} if sparse else {}
+    if not child_process or sparse:  # a sparse round takes about 2 s at 6,890 vertices: a child would add 1 s
+        return _assignment_arrays(**arrays, **options)[0]["p2p"]
     from .child_process import call_in_child
 
-    out, _ = call_in_child("bijective", "_assignment_arrays", {"queries": queries, "points": points}, {}, report,
-                           "the one-to-one map")
+    out, _ = call_in_child("bijective", "_assignment_arrays", arrays, options, report, "the one-to-one map")
     return out["p2p"]
 
 
@@ -175,9 +205,122 @@ def _assign(queries: np.ndarray, points: np.ndarray) -> np.ndarray:
     return p2p
 
 
-def _assignment_arrays(queries: np.ndarray, points: np.ndarray) -> tuple[dict, dict]:
-    """:func:`_assign` for :func:`assignment_map`'s child process."""
-    return {"p2p": _assign(queries, points)}, {}
+def _assignment_arrays(queries: np.ndarray, points: np.ndarray, backbone: np.ndarray | None = None,
+                       candidates: int | None = None) -> tuple[dict, dict]:
+    """:func:`assignment_map`'s solve (also in its child process): sparse with a backbone, else dense."""
+    if backbone is None or candidates is None:
+        return {"p2p": _assign(queries, points)}, {}
+    cost = squared_distances(queries, points)
+    cost -= cost.min(axis=1, keepdims=True)
+    cost -= cost.min(axis=0, keepdims=True)
+    np.maximum(cost, 0.0, out=cost)
+    return {"p2p": sparse_assignment(cost, int(candidates), backbone)}, {}
+
+
+def to_permutation(p2p: np.ndarray, n1: int) -> np.ndarray:
+    """A permutation close to a point map: each source vertex keeps its first preimage, the rest are paired in order.
+
+    Parameters
+    ----------
+    p2p : (n2,) int ndarray
+        Indices into ``n1`` source vertices, ``n2 == n1``.
+    n1 : int
+
+    Returns
+    -------
+    (n2,) int64 ndarray
+        A permutation of ``range(n1)``, equal to ``p2p`` at each source vertex's first preimage.
+    """
+    p2p = np.asarray(p2p, dtype=np.int64)
+    if len(p2p) != n1:
+        raise VolFMapsError(f"to_permutation needs as many target as source vertices, got {len(p2p)} and {n1}")
+    perm = np.full(n1, -1, dtype=np.int64)
+    first = np.unique(p2p, return_index=True)[1]
+    perm[first] = p2p[first]
+    used = np.zeros(n1, dtype=bool)
+    used[p2p[first]] = True
+    perm[perm < 0] = np.flatnonzero(~used)
+    return perm
+
+
+def candidate_graph(cost: np.ndarray, candidates: int, backbone: np.ndarray) -> tuple[np.ndarray, np.ndarray,
+                                                                                      np.ndarray]:
+    """The sparse costs :func:`sparse_assignment` solves, as CSR arrays.
+
+    A pair ``(i, j)`` is a candidate when ``cost[i, j]`` is within target vertex ``i``'s ``candidates`` smallest,
+    or within (about, estimated on every ``n // 2048``-th row) source vertex ``j``'s, or when ``backbone[i] == j``.
+
+    Parameters
+    ----------
+    cost : (n, n) float ndarray
+        Non-negative costs, target vertices by source vertices.
+    candidates : int
+    backbone : (n,) int ndarray
+        A permutation of ``range(n)``.
+
+    Returns
+    -------
+    data : (m,) float64 ndarray
+    indptr : (n + 1,) int32 ndarray
+    indices : (m,) int32 ndarray
+        Each row's candidates, ascending.
+    """
+    n = len(cost)
+    kth = int(np.clip(candidates, 1, n)) - 1
+    row_limit = np.partition(cost, kth, axis=1)[:, kth]
+    sample = np.ascontiguousarray(cost[:: max(1, n // _COLUMN_SAMPLE_ROWS)].T)
+    kth_sample = int(np.clip(round((kth + 1) * sample.shape[1] / n), 1, sample.shape[1])) - 1
+    column_limit = np.partition(sample, kth_sample, axis=1)[:, kth_sample]
+    keep = cost <= row_limit[:, None]
+    keep |= cost <= column_limit[None, :]
+    keep[np.arange(n), backbone] = True
+    rows, indices = np.nonzero(keep)
+    indptr = np.zeros(n + 1, dtype=np.int64)
+    np.cumsum(np.bincount(rows, minlength=n), out=indptr[1:])
+    return cost[rows, indices].astype(np.float64), indptr.astype(np.int32), indices.astype(np.int32)
+
+
+def sparse_assignment(cost: np.ndarray, candidates: int, backbone: np.ndarray) -> np.ndarray:
+    """A linear assignment restricted to each vertex's nearest candidates (:func:`candidate_graph`).
+
+    Why: the dense assignment of FAUST's 6,890 x 6,890 costs takes 4-5 s a round; lapx's LAPMOD on about 50
+    candidates each way takes about 0.5 s, and the whole round (costs, candidates, solve) about 2.3 s. The
+    backbone (the previous one-to-one map) keeps a one-to-one map among the candidates, so the solve always
+    succeeds; the result is the optimum among the candidates (on FAUST's second round with 30 candidates its
+    cost was 0.6% above the dense optimum's). Easy pairs gain nothing: where the dense solver needs under 1 s a
+    round (procedural deformations of TOSCA dog, horse, cat) the sparse round's fixed costs make it 1-2x slower.
+    Without lapx, or should its result not be a one-to-one map on the candidates, the dense assignment.
+
+    Parameters
+    ----------
+    cost : (n, n) float ndarray
+        Finite, non-negative costs, target vertices by source vertices.
+    candidates : int
+    backbone : (n,) int ndarray
+        A permutation of ``range(n)``.
+
+    Returns
+    -------
+    (n,) int64 ndarray
+        Each target vertex's source vertex, a permutation.
+    """
+    n = len(cost)
+    backbone = np.asarray(backbone, dtype=np.int64)
+    if cost.shape != (n, n) or backbone.shape != (n,) or not np.array_equal(np.sort(backbone), np.arange(n)):
+        raise VolFMapsError("sparse_assignment needs square costs and a permutation of the source vertices as "
+                            "its backbone")
+    if not np.isfinite(cost).all():
+        raise VolFMapsError("the one-to-one assignment got non-finite costs (a NaN or infinite spectral "
+                            "embedding: check the meshes for degenerate parts, or set bijective_iterations=0)")
+    if _lapmod is not None and n > 1:
+        data, indptr, indices = candidate_graph(cost, candidates, backbone)
+        x = np.asarray(_lapmod(n, data, indptr, indices, return_cost=False)[0], dtype=np.int64)
+        if x.shape == (n,) and np.array_equal(np.sort(x), np.arange(n)):
+            return x
+    rows, cols = linear_assignment(cost)
+    p2p = np.empty(n, dtype=np.int64)
+    p2p[rows] = cols
+    return p2p
 
 
 def inverse_map(p2p_21: np.ndarray, n1: int, fallback_12: np.ndarray) -> np.ndarray:
@@ -213,6 +356,7 @@ def bijective_refine(
     tolerance: float = 0.0,
     unstable: tuple[float, float] | None = None,
     child_process: bool = False,
+    candidates: int | None = None,
 ) -> tuple[np.ndarray, np.ndarray | None, list[float]]:
     """Alternate one-to-one point maps and functional maps fitted to them, at the size of ``C_12``.
 
@@ -226,7 +370,7 @@ def bijective_refine(
         Lumped masses of shape 2's vertices: the fit is ``argmin_C sum_i w_i |C^T phi2_i - phi1_p(i)|^2``
         (for a mass-orthonormal basis, ``Phi2^T A2 Phi1[p]`` as in ZoomOut).
     iterations : int
-        Assignments (each about 4.5 s at 6,890 vertices). At least 1.
+        Assignments (each about 4.5 s at 6,890 vertices dense, 2.3 s sparse). At least 1.
     features1, features2 : optional
         See :func:`assignment_map`.
     progress, cancel
@@ -242,6 +386,11 @@ def bijective_refine(
     child_process : bool
         Solve each assignment in a child process (see :func:`assignment_map`), so a cancel is honoured
         within 0.1 s and not only between assignments.
+    candidates : int, optional
+        With as many target as source vertices, solve each assignment among about this many candidate partners
+        per vertex (:func:`sparse_assignment`; e.g. :data:`ASSIGNMENT_CANDIDATES`), the previous assignment (the
+        first time: the nearest-neighbour map made a permutation, :func:`to_permutation`) among them. None: dense
+        assignments.
 
     Returns
     -------
@@ -263,7 +412,10 @@ def bijective_refine(
     changed: list[float] = []
     for it in range(int(iterations)):
         report(it / int(iterations), f"one-to-one map {it + 1}/{iterations}")
-        p2p = assignment_map(C, phi1, phi2, features1, features2, child_process, report)
+        backbone = None
+        if candidates is not None and len(phi1) == len(phi2):
+            backbone = previous if it > 0 else to_permutation(previous, len(phi1))
+        p2p = assignment_map(C, phi1, phi2, features1, features2, child_process, report, candidates, backbone)
         changed.append(float(np.mean(p2p != previous)))
         if unstable is not None and changed[-1] > unstable[0 if it == 0 else 1]:
             return np.array(C_12, dtype=np.float64), None, changed

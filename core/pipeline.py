@@ -160,9 +160,16 @@ class MatchOptions:
         mesh (:func:`shared_mesh`: same vertices and faces, a fitted template, where a bijection is the truth),
         else 0; 0 in :meth:`paper`. Tet pairs sharing one mesh also get a one-to-one volume map.
         FAUST 089 -> 090: automatic 0.0136 -> 0.0085 m (from the 10 x 10 start; 0.0203 -> 0.0158 m from the
-        40 x 40 one), 5 landmarks 0.0164 -> 0.0085 m, coverage 87% -> 100%, about 4.5 s per round at 6,890
-        vertices (lapx's solver). Between differently meshed shapes a bijection is not the truth and it made
-        maps worse (FAUST_r 0.0125 -> 0.0356, TOSCA dog on proxies 0.0245 -> 0.0501; ``docs/matching.md``).
+        40 x 40 one), 5 landmarks 0.0164 -> 0.0085 m, coverage 87% -> 100%, about 2.3 s per round at 6,890
+        vertices (sparse, :attr:`assignment_candidates`; 4.5 s dense). Between differently meshed
+        shapes a bijection is not the truth and it made maps worse (FAUST_r 0.0125 -> 0.0356, TOSCA dog on
+        proxies 0.0245 -> 0.0501; ``docs/matching.md``).
+    assignment_candidates : int or None
+        Solve each one-to-one round among about this many candidate partners per vertex, each way
+        (:func:`core.bijective.sparse_assignment`, with the previous round's map among them; default
+        :data:`core.bijective.ASSIGNMENT_CANDIDATES`, 50). None: dense assignments, every pair a candidate (the
+        exact optimum of each round). FAUST 089 -> 090 automatic, six rounds: 0.00854 m in 14 s against the dense
+        rounds' 0.00851 m in 27 s; on easy pairs, where a dense round takes under 1 s, the sparse one is slower.
     full_coverage : bool
         Make the surface map cover the source when the two surfaces do not share one mesh (default False):
         each source vertex is placed on the target by the precise map (:meth:`MatchResult.source_surface_points`),
@@ -176,8 +183,9 @@ class MatchOptions:
         The volume map read off a placed volume is likewise made one-to-one with it (as it is by default for
         tet pairs sharing one mesh).
     child_processes : bool
-        Solve the eigenbases (both shapes at once) and the one-to-one assignments in child processes of the
-        same Python (default True):
+        Solve the eigenbases (both shapes at once) and the dense one-to-one assignments in child processes of
+        the same Python (default True; sparse rounds, :attr:`assignment_candidates`, run here: about 2 s each
+        at 6,890 vertices, where a child would add 1 s):
         a crash in the native solvers becomes a :class:`core.ChildProcessFailed` instead of
         ending the process (in Blender, the artist's session), a cancel ends them within 0.1 s (an assignment
         in process runs 4-5 s at 6,890 vertices before a cancel is seen), and the two eigen-solves use both
@@ -215,6 +223,7 @@ class MatchOptions:
     retry_mirrored: bool = True
     working_vertices: int | None = 8000
     bijective_iterations: int | None = None
+    assignment_candidates: int | None = 50
     full_coverage: bool = False
     child_processes: bool = True
     fit_map_size: bool = False
@@ -268,9 +277,10 @@ class MatchOptions:
             else self.orientation_weight,
         }
         for name in ("n_eigen", "k_final", "zoomout_step", "fast_samples", "n_descriptors",
-                     "descriptor_subsample", "orthoprods_k", "icp_iterations", "k_init", "bijective_iterations"):
+                     "descriptor_subsample", "orthoprods_k", "icp_iterations", "k_init", "bijective_iterations",
+                     "assignment_candidates"):
             value = resolved.get(name, getattr(self, name))
-            if value is None and name == "bijective_iterations":
+            if value is None and name in ("bijective_iterations", "assignment_candidates"):
                 continue
             if isinstance(value, bool) or not isinstance(value, (int, np.integer)):
                 raise VolFMapsError(f"options.{name} must be an integer, got {value!r}")
@@ -717,7 +727,8 @@ def _refine_one_to_one(result: MatchResult, options: MatchOptions, report: Repor
     weights = np.asarray(surface_mass(surfaces[1].vertices, surfaces[1].faces).diagonal())
     C, surface_map, changed = bijective_refine(result.C, phi[0], phi[1], weights, iterations,
                                                feats[0], feats[1], report, tolerance=0.005, unstable=(0.8, 0.5),
-                                               child_process=options.child_processes)
+                                               child_process=options.child_processes,
+                                               candidates=options.assignment_candidates)
     seconds = round(time.perf_counter() - start, 4)
     d = result.diagnostics
     d["timings"]["one_to_one"] = seconds
@@ -1132,7 +1143,7 @@ class _BackgroundTetrahedralization:
     """Both shapes tetrahedralised in a thread (each fTetWild in its own child process) while the caller
     computes the surface correspondence; :meth:`stop` ends the children when the caller fails or is
     cancelled. The children run at a lower CPU priority: the correspondence, which the rest waits for, goes
-    first, and fTetWild takes the cores it leaves idle (the one-to-one rounds' solver uses one)."""
+    first, and fTetWild takes the cores it leaves idle (a dense one-to-one round's solver uses one)."""
 
     def __init__(self, surfaces: list, options: MatchOptions, cancel: CancelFlag, cache) -> None:
         import threading

@@ -18,7 +18,9 @@ from core.bijective import (
     inverse_map,
     linear_assignment,
     nearby_assignment,
+    sparse_assignment,
     squared_distances,
+    to_permutation,
 )
 from core.metrics import coverage
 from core.operators import surface_mass
@@ -67,6 +69,63 @@ def test_lapx_solver_is_used_and_finds_scipys_optimum_on_square_rectangular_and_
         assert cost[rows, cols].sum() == pytest.approx(cost[ref_rows, ref_cols].sum(), rel=1e-12, abs=1e-12)
 
 
+def _reduced_costs(rng, n, d=6):
+    cost = squared_distances(rng.normal(size=(n, d)), rng.normal(size=(n, d)))
+    cost -= cost.min(axis=1, keepdims=True)
+    cost -= cost.min(axis=0, keepdims=True)
+    return np.maximum(cost, 0.0)
+
+
+def test_sparse_assignment_with_every_pair_a_candidate_finds_the_dense_optimum():
+    assert core.bijective._lapmod is not None, "lapx is in requirements/: the sparse rounds should use LAPMOD"
+    rng = np.random.default_rng(11)
+    for n in (2, 50, 400):
+        cost = _reduced_costs(rng, n)
+        p2p = sparse_assignment(cost, n, rng.permutation(n))
+        rows, cols = linear_sum_assignment(cost)
+        assert np.array_equal(np.sort(p2p), np.arange(n))
+        assert cost[np.arange(n), p2p].sum() == pytest.approx(cost[rows, cols].sum(), rel=1e-12, abs=1e-12)
+
+
+def test_sparse_assignment_on_few_candidates_is_a_permutation_between_the_optimum_and_its_backbone():
+    rng = np.random.default_rng(12)
+    n = 500
+    cost = _reduced_costs(rng, n, d=3)
+    backbone = rng.permutation(n)  # a poor but feasible map
+    p2p = sparse_assignment(cost, 5, backbone)
+    rows, cols = linear_sum_assignment(cost)
+    total = cost[np.arange(n), p2p].sum()
+    assert np.array_equal(np.sort(p2p), np.arange(n))
+    assert cost[rows, cols].sum() - 1e-9 <= total < 0.1 * cost[np.arange(n), backbone].sum()
+    data, indptr, indices = core.bijective.candidate_graph(cost, 5, backbone)
+    candidate = np.zeros((n, n), dtype=bool)
+    candidate[np.repeat(np.arange(n), np.diff(indptr)), indices] = True
+    assert candidate[np.arange(n), p2p].all() and candidate[np.arange(n), backbone].all()
+    assert (candidate.sum(axis=1) >= 5).all() and candidate.sum() < 0.1 * n * n
+    np.testing.assert_array_equal(data, cost[candidate])
+
+
+def test_sparse_assignment_without_lapx_falls_back_to_the_dense_solver(monkeypatch):
+    rng = np.random.default_rng(13)
+    cost = _reduced_costs(rng, 60)
+    monkeypatch.setattr(core.bijective, "_lapmod", None)
+    rows, cols = linear_sum_assignment(cost)
+    p2p = sparse_assignment(cost, 3, rng.permutation(60))
+    assert cost[np.arange(60), p2p].sum() == pytest.approx(cost[rows, cols].sum(), rel=1e-12)
+
+
+def test_sparse_assignment_rejects_a_backbone_that_is_not_a_permutation():
+    with pytest.raises(VolFMapsError, match="permutation"):
+        sparse_assignment(np.ones((4, 4)), 2, np.array([0, 0, 1, 2]))
+
+
+def test_to_permutation_keeps_each_first_preimage_and_pairs_the_rest():
+    perm = to_permutation(np.array([2, 2, 0, 2, 4]), 5)
+    np.testing.assert_array_equal(perm, [2, 1, 0, 3, 4])
+    with pytest.raises(VolFMapsError, match="as many"):
+        to_permutation(np.array([0, 1]), 3)
+
+
 def test_non_finite_assignment_costs_get_a_clear_error():
     cost = np.ones((4, 4))
     cost[1, 2] = np.nan
@@ -108,6 +167,9 @@ def test_bijective_refinement_beats_nearest_neighbours_on_a_known_deformation(bl
     assert error(p2p) < 0.8 * error(nn)
     assert len(changed) == 4 and changed[0] > changed[-1]
     assert C.shape == C0.shape
+    C_s, p2p_s, changed_s = bijective_refine(C0, phi1, phi2, weights, 4, candidates=10)
+    assert len(np.unique(p2p_s)) == source.n_vertices and len(changed_s) == 4
+    assert error(p2p_s) < 0.8 * error(nn) and error(p2p_s) == pytest.approx(error(p2p), rel=0.15)
 
 
 def test_match_defaults_refine_one_to_one_and_paper_does_not(blob_pair):
