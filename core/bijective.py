@@ -69,6 +69,9 @@ ASSIGNMENT_CANDIDATES = 50
 #: row-major costs is slow).
 _COLUMN_SAMPLE_ROWS = 2048
 
+#: Rows of the costs :func:`candidate_graph` reads at a time (each chunk is copied once by ``np.partition``).
+_ROW_CHUNK = 1024
+
 
 def assignment_map(
     C_12: np.ndarray,
@@ -267,14 +270,20 @@ def candidate_graph(cost: np.ndarray, candidates: int, backbone: np.ndarray) -> 
     """
     n = len(cost)
     kth = int(np.clip(candidates, 1, n)) - 1
-    row_limit = np.partition(cost, kth, axis=1)[:, kth]
     sample = np.ascontiguousarray(cost[:: max(1, n // _COLUMN_SAMPLE_ROWS)].T)
     kth_sample = int(np.clip(round((kth + 1) * sample.shape[1] / n), 1, sample.shape[1])) - 1
     column_limit = np.partition(sample, kth_sample, axis=1)[:, kth_sample]
-    keep = cost <= row_limit[:, None]
-    keep |= cost <= column_limit[None, :]
-    keep[np.arange(n), backbone] = True
-    rows, indices = np.nonzero(keep)
+    del sample
+    rows, indices = [], []
+    for start in range(0, n, _ROW_CHUNK):  # np.partition copies its input: a chunk at a time bounds the memory
+        part = cost[start:start + _ROW_CHUNK]
+        keep = part <= np.partition(part, kth, axis=1)[:, kth, None]
+        keep |= part <= column_limit[None, :]
+        keep[np.arange(len(part)), backbone[start:start + _ROW_CHUNK]] = True
+        r, c = np.nonzero(keep)
+        rows.append(r + start)
+        indices.append(c)
+    rows, indices = np.concatenate(rows), np.concatenate(indices)
     indptr = np.zeros(n + 1, dtype=np.int64)
     np.cumsum(np.bincount(rows, minlength=n), out=indptr[1:])
     return cost[rows, indices].astype(np.float64), indptr.astype(np.int32), indices.astype(np.int32)
