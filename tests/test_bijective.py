@@ -352,3 +352,35 @@ def test_full_coverage_leaves_a_one_to_one_map_alone(blob_pair):
     assert len(np.unique(r.surface_map)) == target.n_vertices
     with pytest.raises(VolFMapsError, match="full_coverage"):
         MatchOptions(full_coverage="yes").validated()
+
+
+def test_sparse_rounds_honour_a_cancel_between_rounds(blob_pair, monkeypatch):
+    """Sparse rounds run in the matching process: a cancel raised during round 2's report ends the refinement
+    there, before round 2's assignment."""
+    import threading
+
+    from core.errors import Cancelled
+
+    source, target = blob_pair
+    b1, b2 = eigen_basis(source, 21), eigen_basis(target, 21)
+    phi1, phi2 = b1.functions[:, :20], b2.functions[:, :20]
+    C0 = pointmap_to_fmap(np.arange(target.n_vertices), phi1, phi2, b2.mass)
+    weights = np.asarray(surface_mass(target.vertices, target.faces).diagonal())
+    cancel, seen = threading.Event(), []
+
+    def progress(fraction, message):
+        seen.append(message)
+        if message.startswith("one-to-one map 2/"):
+            cancel.set()
+
+    calls = []
+    solve = core.bijective.sparse_assignment
+
+    def counted(*args):
+        calls.append(1)
+        return solve(*args)
+
+    monkeypatch.setattr(core.bijective, "sparse_assignment", counted)
+    with pytest.raises(Cancelled):
+        bijective_refine(C0, phi1, phi2, weights, 5, progress=progress, cancel=cancel, candidates=10)
+    assert len(calls) == 1 and any(m.startswith("one-to-one map 2/") for m in seen)
