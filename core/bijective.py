@@ -69,6 +69,10 @@ ASSIGNMENT_CANDIDATES = 50
 #: row-major costs is slow).
 _COLUMN_SAMPLE_ROWS = 2048
 
+#: Largest cost handed to LAPMOD (lapx refuses 1e6 and more: spectral costs of a shape modelled in small units
+#: reach that).
+_LAPMOD_COST_SCALE = 1e4
+
 #: Rows of the costs :func:`candidate_graph` reads at a time (each chunk is copied once by ``np.partition``).
 _ROW_CHUNK = 1024
 
@@ -323,8 +327,14 @@ def sparse_assignment(cost: np.ndarray, candidates: int, backbone: np.ndarray) -
                             "embedding: check the meshes for degenerate parts, or set bijective_iterations=0)")
     if _lapmod is not None and n > 1:
         data, indptr, indices = candidate_graph(cost, candidates, backbone)
-        x = np.asarray(_lapmod(n, data, indptr, indices, return_cost=False)[0], dtype=np.int64)
-        if x.shape == (n,) and np.array_equal(np.sort(x), np.arange(n)):
+        top = float(data.max())
+        if top > 0.0:  # LAPMOD refuses costs of 1e6 and more; the optimum does not depend on the scale
+            data *= _LAPMOD_COST_SCALE / top
+        try:  # lapx's wrapper checks its input
+            x = np.asarray(_lapmod(n, data, indptr, indices, return_cost=False)[0], dtype=np.int64)
+        except ValueError:
+            x = None
+        if x is not None and x.shape == (n,) and np.array_equal(np.sort(x), np.arange(n)):
             return x
     rows, cols = linear_assignment(cost)
     p2p = np.empty(n, dtype=np.int64)

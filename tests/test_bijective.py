@@ -384,3 +384,19 @@ def test_sparse_rounds_honour_a_cancel_between_rounds(blob_pair, monkeypatch):
     with pytest.raises(Cancelled):
         bijective_refine(C0, phi1, phi2, weights, 5, progress=progress, cancel=cancel, candidates=10)
     assert len(calls) == 1 and any(m.startswith("one-to-one map 2/") for m in seen)
+
+
+def test_sparse_assignment_is_the_same_at_any_cost_scale(monkeypatch):
+    """LAPMOD refuses costs of 1e6 and more (spectral costs of a shape in small units reach that): the costs are
+    rescaled for it, and the dense fallback is not needed."""
+    rng = np.random.default_rng(14)
+    cost = _reduced_costs(rng, 40)
+    backbone = rng.permutation(40)
+    reference = sparse_assignment(cost, 3, backbone)
+
+    def no_dense(_cost):
+        raise AssertionError("the dense fallback ran")
+
+    monkeypatch.setattr(core.bijective, "linear_assignment", no_dense)
+    for scale in (1e300, 1e6, 1e-200):
+        np.testing.assert_array_equal(sparse_assignment(cost * scale, 3, backbone), reference)
