@@ -37,7 +37,8 @@ _ANY = st.one_of(st.none(), st.booleans(), st.integers(-5, 500), st.floats(allow
 _FIELDS = ["correspondence", "basis", "space", "n_eigen", "k_init", "k_final", "zoomout_step", "zoomout",
            "fast_samples", "n_descriptors", "descriptor_subsample", "orientation_weight", "icp_iterations",
            "preset", "edge_length_fac", "mass", "orthoprods_k", "transfer_volume", "placement", "untangle",
-           "retry_mirrored", "landmarks", "working_vertices", "multi_start", "landmark_weight", "full_coverage"]
+           "retry_mirrored", "landmarks", "working_vertices", "multi_start", "landmark_weight", "full_coverage",
+           "bijective_iterations", "assignment_candidates"]
 
 
 @settings(max_examples=300, deadline=None)
@@ -151,3 +152,23 @@ def test_tetrahedralize_on_damaged_surfaces_gives_valid_tets_or_a_clear_error(no
     assert np.isfinite(tets.vertices).all()
     assert (tets.signed_volumes > 0).all()
     assert embedding.face.shape == (len(v),)
+
+
+@settings(max_examples=80, deadline=None)
+@given(st.integers(1, 60), st.integers(1, 70), st.integers(0, 2**32 - 1),
+       st.sampled_from([1e-200, 1e-6, 1.0, 1e8, 1e300]))
+def test_sparse_assignment_is_a_permutation_between_the_optimum_and_its_backbone(n, candidates, seed, scale):
+    from scipy.optimize import linear_sum_assignment
+
+    from core.bijective import sparse_assignment
+
+    rng = np.random.default_rng(seed)
+    cost = rng.random((n, n)) ** 3 * scale  # many near-zero costs
+    if seed % 3 == 0:
+        cost = np.round(cost / scale * 4) * scale  # ties
+    backbone = rng.permutation(n)
+    p2p = sparse_assignment(cost, candidates, backbone)
+    assert np.array_equal(np.sort(p2p), np.arange(n))
+    rows, cols = linear_sum_assignment(cost)
+    total, best, start = (cost[np.arange(n), p].sum() for p in (p2p, cols[np.argsort(rows)], backbone))
+    assert best * (1 - 1e-9) - 1e-300 <= total <= start * (1 + 1e-9) + 1e-300
