@@ -25,8 +25,9 @@ finds the same optimum as SciPy's in 4.0-4.5 s against 5.4-7.2 s at 6,890 vertic
 ``lapjvs`` 39 s, ``lapjvx`` 93 s); :func:`linear_assignment` uses it when installed and SciPy otherwise.
 lapx's sparse ``lapmod`` had returned maps twice as wrong on plain nearest-neighbour candidates, whose graph
 lacked a one-to-one map; with the previous round's map added to the candidates (:func:`sparse_assignment`) one
-always exists, and six rounds on about 50 candidates each way take 14 s on FAUST against the dense rounds'
-27 s, at 0.00854 m against 0.00851 m (the refinement's default, :data:`ASSIGNMENT_CANDIDATES`). The costs are
+always exists. The refinement's default: a dense first round (:data:`DENSE_FIRST_ROUNDS`: it repairs what is
+far off), then rounds on about 50 candidates each way (:data:`ASSIGNMENT_CANDIDATES`): on FAUST 0.00825 m
+against six dense rounds' 0.00851 m, in about 2.3 s a sparse round against 4.5 s a dense one. The costs are
 an ``n2 x n1`` float64 array either way, so the refinement runs only up to :data:`MAX_ASSIGNMENT_CELLS`
 (larger inputs are matched on proxies by default, :mod:`core.proxy`).
 """
@@ -50,9 +51,9 @@ try:  # lapx's sparse Jonker-Volgenant solver (LAPMOD): square problems only
 except ImportError:
     _lapmod = None
 
-__all__ = ["MAX_ASSIGNMENT_CELLS", "ASSIGNMENT_CANDIDATES", "assignment_map", "bijective_refine", "candidate_graph",
-           "inverse_map", "linear_assignment", "nearby_assignment", "sparse_assignment", "squared_distances",
-           "to_permutation"]
+__all__ = ["MAX_ASSIGNMENT_CELLS", "ASSIGNMENT_CANDIDATES", "DENSE_FIRST_ROUNDS", "assignment_map",
+           "bijective_refine", "candidate_graph", "inverse_map", "linear_assignment", "nearby_assignment",
+           "sparse_assignment", "squared_distances", "to_permutation"]
 
 #: Largest ``n_target * n_source`` the refinement assigns (costs of 8 bytes each: 1.3 GB at the limit;
 #: two 12,000-vertex shapes). The default working resolution (8,000) keeps below it.
@@ -60,7 +61,7 @@ MAX_ASSIGNMENT_CELLS = 160_000_000
 
 #: Candidate partners per vertex of the sparse assignment (:func:`candidate_graph`): each target vertex's
 #: nearest source vertices in the spectral embedding and each source vertex's nearest target vertices, about
-#: this many each way. On FAUST 089 -> 090's six rounds (automatic, from the product's ZoomOut map): 20 gave
+#: this many each way. On FAUST 089 -> 090, six rounds all sparse (automatic, from the product's ZoomOut map): 20 gave
 #: 0.0120 m, 30 0.0100 m, 40 0.00858 m, 50 0.00854 m, 60 0.00859 m, the dense assignment 0.00851 m; 40-60 took
 #: 14 s, the dense rounds 27 s (``docs/matching.md``).
 ASSIGNMENT_CANDIDATES = 50
@@ -72,6 +73,12 @@ _COLUMN_SAMPLE_ROWS = 2048
 #: Largest cost handed to LAPMOD (lapx refuses 1e6 and more: spectral costs of a shape modelled in small units
 #: reach that).
 _LAPMOD_COST_SCALE = 1e4
+
+#: Dense rounds before the sparse ones in :func:`bijective_refine`. Candidates near a wrong map cannot repair it:
+#: on a FAUST tet pair sharing one mesh whose initial map was partly wrong, six sparse rounds ended at 0.774
+#: geodesic error, a dense first round and five sparse ones at 0.061 (six dense: 0.060); the dense first round's
+#: global reassignment also helped FAUST's surfaces (0.00825 m against 0.00854 m all sparse).
+DENSE_FIRST_ROUNDS = 1
 
 #: Rows of the costs :func:`candidate_graph` reads at a time (each chunk is copied once by ``np.partition``).
 _ROW_CHUNK = 1024
@@ -406,10 +413,9 @@ def bijective_refine(
         Solve each assignment in a child process (see :func:`assignment_map`), so a cancel is honoured
         within 0.1 s and not only between assignments.
     candidates : int, optional
-        With as many target as source vertices, solve each assignment among about this many candidate partners
-        per vertex (:func:`sparse_assignment`; e.g. :data:`ASSIGNMENT_CANDIDATES`), the previous assignment (the
-        first time: the nearest-neighbour map made a permutation, :func:`to_permutation`) among them. None: dense
-        assignments.
+        With as many target as source vertices, solve each assignment after the first :data:`DENSE_FIRST_ROUNDS`
+        among about this many candidate partners per vertex (:func:`sparse_assignment`; e.g.
+        :data:`ASSIGNMENT_CANDIDATES`), the previous assignment among them. None: dense assignments.
 
     Returns
     -------
@@ -432,8 +438,8 @@ def bijective_refine(
     for it in range(int(iterations)):
         report(it / int(iterations), f"one-to-one map {it + 1}/{iterations}")
         backbone = None
-        if candidates is not None and len(phi1) == len(phi2):
-            backbone = previous if it > 0 else to_permutation(previous, len(phi1))
+        if candidates is not None and len(phi1) == len(phi2) and it >= DENSE_FIRST_ROUNDS:
+            backbone = previous if it > 0 else to_permutation(previous, len(phi1))  # DENSE_FIRST_ROUNDS = 0
         p2p = assignment_map(C, phi1, phi2, features1, features2, child_process, report, candidates, backbone)
         changed.append(float(np.mean(p2p != previous)))
         if unstable is not None and changed[-1] > unstable[0 if it == 0 else 1]:

@@ -160,16 +160,17 @@ class MatchOptions:
         mesh (:func:`shared_mesh`: same vertices and faces, a fitted template, where a bijection is the truth),
         else 0; 0 in :meth:`paper`. Tet pairs sharing one mesh also get a one-to-one volume map.
         FAUST 089 -> 090: automatic 0.0136 -> 0.0085 m (from the 10 x 10 start; 0.0203 -> 0.0158 m from the
-        40 x 40 one), 5 landmarks 0.0164 -> 0.0085 m, coverage 87% -> 100%, about 2.3 s per round at 6,890
-        vertices (sparse, :attr:`assignment_candidates`; 4.5 s dense). Between differently meshed
+        40 x 40 one), 5 landmarks 0.0164 -> 0.0085 m, coverage 87% -> 100%, about 2.3 s per sparse round at
+        6,890 vertices (:attr:`assignment_candidates`; 4.5 s dense). Between differently meshed
         shapes a bijection is not the truth and it made maps worse (FAUST_r 0.0125 -> 0.0356, TOSCA dog on
         proxies 0.0245 -> 0.0501; ``docs/matching.md``).
     assignment_candidates : int or None
-        Solve each one-to-one round among about this many candidate partners per vertex, each way
+        Solve each one-to-one round after the first (:data:`core.bijective.DENSE_FIRST_ROUNDS`, dense: it repairs
+        what is far off) among about this many candidate partners per vertex, each way
         (:func:`core.bijective.sparse_assignment`, with the previous round's map among them; default
         :data:`core.bijective.ASSIGNMENT_CANDIDATES`, 50). None: dense assignments, every pair a candidate (the
-        exact optimum of each round). FAUST 089 -> 090 automatic, six rounds: 0.00854 m in 14 s against the dense
-        rounds' 0.00851 m in 27 s; on easy pairs, where a dense round takes under 1 s, the sparse one is slower.
+        exact optimum of each round). FAUST 089 -> 090 automatic, six rounds: 0.00825 m in 21 s against the dense
+        rounds' 0.00851 m in 29 s; on easy pairs, where a dense round takes under 1 s, a sparse one is slower.
     full_coverage : bool
         Make the surface map cover the source when the two surfaces do not share one mesh (default False):
         each source vertex is placed on the target by the precise map (:meth:`MatchResult.source_surface_points`),

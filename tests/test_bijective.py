@@ -355,8 +355,8 @@ def test_full_coverage_leaves_a_one_to_one_map_alone(blob_pair):
 
 
 def test_sparse_rounds_honour_a_cancel_between_rounds(blob_pair, monkeypatch):
-    """Sparse rounds run in the matching process: a cancel raised during round 2's report ends the refinement
-    there, before round 2's assignment."""
+    """Sparse rounds (after the dense first one) run in the matching process: a cancel raised during round 3's
+    report ends the refinement there, after round 2's sparse assignment and before round 3's."""
     import threading
 
     from core.errors import Cancelled
@@ -370,7 +370,7 @@ def test_sparse_rounds_honour_a_cancel_between_rounds(blob_pair, monkeypatch):
 
     def progress(fraction, message):
         seen.append(message)
-        if message.startswith("one-to-one map 2/"):
+        if message.startswith("one-to-one map 3/"):
             cancel.set()
 
     calls = []
@@ -383,7 +383,7 @@ def test_sparse_rounds_honour_a_cancel_between_rounds(blob_pair, monkeypatch):
     monkeypatch.setattr(core.bijective, "sparse_assignment", counted)
     with pytest.raises(Cancelled):
         bijective_refine(C0, phi1, phi2, weights, 5, progress=progress, cancel=cancel, candidates=10)
-    assert len(calls) == 1 and any(m.startswith("one-to-one map 2/") for m in seen)
+    assert len(calls) == 1 and any(m.startswith("one-to-one map 3/") for m in seen)
 
 
 def test_sparse_assignment_is_the_same_at_any_cost_scale(monkeypatch):
