@@ -207,8 +207,7 @@ def _assign(queries: np.ndarray, points: np.ndarray) -> np.ndarray:
     cost = squared_distances(queries, points)
     p2p = np.empty(n2, dtype=np.int64)
     if n2 == n1:  # reduced costs, same optimum: 15% faster for SciPy's solver (FAUST: 6.5 -> 5.5 s), 8% for lapjvh
-        cost -= cost.min(axis=1, keepdims=True)
-        cost -= cost.min(axis=0, keepdims=True)
+        _reduce(cost)
     if n2 <= n1:
         rows, cols = linear_assignment(cost)
         p2p[rows] = cols
@@ -224,11 +223,15 @@ def _assignment_arrays(queries: np.ndarray, points: np.ndarray, backbone: np.nda
     """:func:`assignment_map`'s solve (also in its child process): sparse with a backbone, else dense."""
     if backbone is None or candidates is None:
         return {"p2p": _assign(queries, points)}, {}
-    cost = squared_distances(queries, points)
+    cost = _reduce(squared_distances(queries, points))
+    return {"p2p": sparse_assignment(cost, int(candidates), backbone)}, {}
+
+
+def _reduce(cost: np.ndarray) -> np.ndarray:
+    """``cost`` minus its row minima, then minus its column minima, in place (exactly >= 0; the same optimum)."""
     cost -= cost.min(axis=1, keepdims=True)
     cost -= cost.min(axis=0, keepdims=True)
-    np.maximum(cost, 0.0, out=cost)
-    return {"p2p": sparse_assignment(cost, int(candidates), backbone)}, {}
+    return cost
 
 
 def to_permutation(p2p: np.ndarray, n1: int) -> np.ndarray:
