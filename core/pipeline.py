@@ -125,7 +125,7 @@ class MatchOptions:
         Eigenfunctions Orthoprods multiplies (40).
     multi_start : bool
         Automatic matching with an automatic ``k_init``: refine initial maps of every size in
-        :data:`MULTI_START_SIZES` (10, 15, 20, 30, 40) and keep the most self-consistent map: the smallest
+        :data:`MULTI_START_SIZES` (10, 15, 20, 30) and keep the most self-consistent map: the smallest
         product of its Laplacian commutativity and its cycle distance (:func:`core.metrics.cycle_distance`)
         (default True; False in :meth:`paper`). On FAUST, FAUST_r, TOSCA dog, TOSCA horse and cat -> lion this
         picks the most accurate candidate or one within 0.0003 of it (cat -> lion: 0.197 with 20 and 40 only
@@ -757,10 +757,12 @@ def _refine_one_to_one(result: MatchResult, options: MatchOptions, report: Repor
 #: TOSCA, 3,000 96.8-99.8% but horse 0.0261 against 0.0177 (``docs/matching.md``).
 FULL_COVERAGE_BLOCK = 1500
 
-#: Initial-map sizes ``multi_start`` refines. Each costs one initial map and one ZoomOut (about 4.5 s at FAUST
-#: size); the product of the final maps' Laplacian commutativity and cycle distance picks among them
-#: (``docs/matching.md``).
-MULTI_START_SIZES = (10, 15, 20, 30, 40)
+#: Initial-map sizes ``multi_start`` refines. Each costs one initial map and one ZoomOut (about 3.5 s at FAUST
+#: size); the product of the final maps' Laplacian commutativity and cycle distance picks among them. A fifth,
+#: 40, was dropped in session 18: on 20 measured pairs (shared surfaces, procedural creatures, FAUST tets) and
+#: armadillo03 it was kept six times and was then never better by more than 0.0009 but worse by up to 0.031
+#: (legs 2x as long: 0.190 against 0.159); the mirrored retry still matches with 40 (``docs/matching.md``).
+MULTI_START_SIZES = (10, 15, 20, 30)
 
 
 def _cover_source(result: MatchResult, options: MatchOptions, report: Reporter, at: float) -> None:

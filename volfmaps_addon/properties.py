@@ -94,7 +94,7 @@ class VolFMapsSettings(bpy.types.PropertyGroup):
     )
     k_init: IntProperty(name="Initial map", default=0, min=0, max=200,
                         description="Size of the initial functional map. 0: automatic (for automatic matching, "
-                                    "10, 15, 20, 30 and 40 are tried and the most self-consistent map is "
+                                    "10, 15, 20 and 30 are tried and the most self-consistent map is "
                                     "kept; 20 with landmarks; the paper uses 20)")
     orientation_weight: FloatProperty(
         name="Orientation term", default=-1.0, min=-1.0, max=10.0, precision=3,
