@@ -282,10 +282,17 @@ def locate_in_tets(
     corners = V[T[cand]]  # (m, k, 4, 3)
     edges = corners[:, :, 1:] - corners[:, :, :1]  # (m, k, 3, 3)
     rhs = points[:, None, :] - corners[:, :, 0]
+    # a tet counts when its volume is resolved relative to its edges (any unit; flat and collapsed tets are
+    # skipped): an absolute bound dropped every tet of a small-unit mesh, and a flat tet above it stopped
+    # LAPACK with a singular matrix
     det = np.linalg.det(edges)
-    ok = np.abs(det) > 1e-30
+    ok = np.abs(det) > 1e-12 * np.prod(np.linalg.norm(edges, axis=3), axis=2)
     lam = np.zeros((len(points), k, 3))
-    lam[ok] = np.linalg.solve(np.transpose(edges[ok], (0, 2, 1)), rhs[ok][..., None])[..., 0]
+    system = np.transpose(edges[ok], (0, 2, 1))
+    try:
+        lam[ok] = np.linalg.solve(system, rhs[ok][..., None])[..., 0]
+    except np.linalg.LinAlgError:  # an exactly singular pivot the determinant did not show
+        lam[ok] = (np.linalg.pinv(system) @ rhs[ok][..., None])[..., 0]
     bary = np.concatenate([1.0 - lam.sum(axis=2, keepdims=True), lam], axis=2)
     score = np.where(ok, bary.min(axis=2), -np.inf)
     best = np.argmax(score, axis=1)

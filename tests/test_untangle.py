@@ -156,3 +156,36 @@ def test_without_a_reference_the_majority_orientation_counts_and_folds_are_undon
     assert stats["inverted_before"] == int((signs > 0).sum())
     assert stats["inverted_after"] == 0
     assert (tet_signed_volumes(out, mirrored.tets) < 0).all()
+
+
+def test_locating_points_works_in_any_unit_and_skips_collapsed_tets():
+    """An absolute determinant bound dropped every tet of a mesh in small units, and a tet whose two corners
+    coincide (its determinant one rounding step from 0) stopped the solve with LAPACK's "Singular matrix"
+    (a harmonic placement with untangle=False did that on a FAUST tet pair)."""
+    rest = box_tet_mesh(3)
+    rng = np.random.default_rng(1)
+    inside = rng.uniform(0.05, 0.95, size=(50, 3))
+    for scale in (1e-12, 1.0, 1e9):
+        tet, weights, found = locate_in_tets(inside * scale, TetMesh(rest.vertices * scale, rest.tets))
+        assert found.all()
+        corners = rest.vertices[rest.tets[tet]] * scale
+        assert np.allclose(np.einsum("ij,ijk->ik", weights, corners), inside * scale, rtol=1e-9, atol=1e-9 * scale)
+    # two corners of a tet on one point: the measured case, whose transposed system is exactly singular
+    e1, e2 = np.array([0.00269769, -0.00035856, -0.01257191]), np.array([-0.00379878, 0.01407802, -0.01269506])
+    vertices = np.vstack([np.zeros(3), e1, e2, e2, [0.02, 0.02, 0.02]])
+    tets = np.array([[0, 1, 2, 3], [0, 1, 2, 4]])
+    if tet_signed_volumes(vertices, tets)[1] < 0:
+        tets[1, :2] = tets[1, 1::-1]
+    point = vertices[tets[1]].mean(axis=0)[None]
+    tet, weights, found = locate_in_tets(point, TetMesh(vertices, tets), candidates=2)
+    assert found.all() and tet[0] == 1 and np.allclose(weights, 0.25)
+
+
+def test_a_folded_placement_without_untangling_still_gives_a_volume_map():
+    """untangle=False keeps the harmonic placement as it is (here some tets fold); the volume map is still read
+    off it."""
+    bar = twisted_bar((12, 4, 4), twist=2.5)
+    source, target = bar[0], bar[1]
+    r = match(source, target, MatchOptions(untangle=False, k_final=30, n_eigen=40, k_init=10, multi_start=False))
+    assert r.volume_map.shape == (target.n_vertices,)
+    assert r.volume_map.min() >= 0 and r.volume_map.max() < source.n_vertices
