@@ -74,10 +74,12 @@ def test_a_match_on_tiny_tet_meshes_with_random_options_never_escapes():
 
     rest, bent = twisted_bar((6, 2, 2))
     rng = np.random.default_rng(0)
-    for _ in range(6):
+    for _ in range(10):
         options = MatchOptions(n_eigen=int(rng.integers(3, 40)), k_final=int(rng.integers(2, 40)),
                                k_init=int(rng.integers(1, 20)), correspondence=str(rng.choice(["auto", "identity"])),
-                               space=str(rng.choice(["surface", "volume"])), basis=str(rng.choice(["lbo", "cmh"])))
+                               space=str(rng.choice(["surface", "volume"])), basis=str(rng.choice(["lbo", "cmh"])),
+                               untangle=bool(rng.integers(2)), placement=str(rng.choice(["auto", "boundary", "alg1"])),
+                               full_coverage=bool(rng.integers(2)))
         try:
             r = match(rest, bent, options)
         except VolFMapsError as exc:
