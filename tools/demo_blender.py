@@ -75,9 +75,15 @@ def paint_source(source) -> None:
     attr.data.foreach_set("color", rgba.astype(np.float32).ravel())
 
 
+def _use_nodes(block) -> None:
+    """Give a material or world its node tree: Blender 5 always has one (``use_nodes`` is deprecated there)."""
+    if bpy.app.version < (5, 0, 0):
+        block.use_nodes = True
+
+
 def colour_material(name: str, attribute: str):
     mat = bpy.data.materials.new(name)
-    mat.use_nodes = True
+    _use_nodes(mat)
     nodes, links = mat.node_tree.nodes, mat.node_tree.links
     bsdf = nodes.get("Principled BSDF")
     attr = nodes.new("ShaderNodeAttribute")
@@ -96,7 +102,7 @@ def render(path: Path, samples: int, objects: list, centre=(4.5, 0.3), ortho_sca
     scene.render.resolution_x, scene.render.resolution_y = resolution
     scene.render.film_transparent = False
     world = bpy.data.worlds.new("demo")
-    world.use_nodes = True
+    _use_nodes(world)
     world.node_tree.nodes["Background"].inputs["Strength"].default_value = 1.2
     scene.world = world
     cam_data = bpy.data.cameras.new("camera")
