@@ -27,6 +27,7 @@ import bpy
 from ..core import VolFMapsError, read_mesh
 from ..core.mesh import TetMesh
 from .bridge import new_mesh_object, set_attribute
+from .properties import MULTI_START_TEXT
 
 
 def _parser() -> argparse.ArgumentParser:
@@ -90,8 +91,8 @@ def _parser() -> argparse.ArgumentParser:
                        help="vertex-group prefix of landmark pairs (with --correspondence landmarks)")
         m.add_argument("--n-eigen", type=int, default=200, help="eigenfunctions per shape (default: 200)")
         m.add_argument("--k-init", type=int, default=0,
-                       help="initial functional-map size (default 0: automatic; without landmarks 10, 15, 20 and "
-                            "30 are tried and the most self-consistent map is kept; 20 with landmarks)")
+                       help=f"initial functional-map size (default 0: automatic; without landmarks {MULTI_START_TEXT} "
+                            "are tried and the most self-consistent map is kept; 20 with landmarks)")
         m.add_argument("--orientation-weight", type=float, default=-1.0,
                        help="weight of the orientation-preserving term (default -1: automatic, 0.01 without "
                             "landmarks, 0 with)")

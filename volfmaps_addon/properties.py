@@ -8,6 +8,10 @@ import bpy
 from bpy.props import BoolProperty, EnumProperty, FloatProperty, IntProperty, PointerProperty, StringProperty
 
 from ..core import MatchOptions
+from ..core.pipeline import MULTI_START_SIZES
+
+#: The initial-map sizes automatic matching tries, as the help texts say them ("10, 15, 20 and 30").
+MULTI_START_TEXT = ", ".join(map(str, MULTI_START_SIZES[:-1])) + f" and {MULTI_START_SIZES[-1]}"
 
 
 def _is_mesh(self, obj) -> bool:
@@ -94,7 +98,7 @@ class VolFMapsSettings(bpy.types.PropertyGroup):
     )
     k_init: IntProperty(name="Initial map", default=0, min=0, max=200,
                         description="Size of the initial functional map. 0: automatic (for automatic matching, "
-                                    "10, 15, 20 and 30 are tried and the most self-consistent map is "
+                                    f"{MULTI_START_TEXT} are tried and the most self-consistent map is "
                                     "kept; 20 with landmarks; the paper uses 20)")
     orientation_weight: FloatProperty(
         name="Orientation term", default=-1.0, min=-1.0, max=10.0, precision=3,
