@@ -204,18 +204,14 @@ def place_volume(
         if stats["inverted_after"] > 0:
             # a map folded so badly that the folds do not come out (messy surfaces matched automatically):
             # start again from the rest shape, which has none, and let the pull bring the boundary as near
-            # to the map as the tets allow; keep whichever has fewer inverted tets
-            again: dict = {}
-            Y = untangle(_rest_shape_on(source, boundary_ids, boundary_positions), source.tets,
-                         np.zeros(n, dtype=bool), source.vertices, report.sub(0.9, 1.0), anchors=boundary_ids,
-                         anchor_positions=boundary_positions, anchor_weight=anchor_weight,
-                         max_evaluations=max_evaluations, stats=again)
-            if surface is not None:
-                Y = _project_boundary_where_valid(Y, source.tets, boundary_ids, surface, rest_sign)
-            stats["restarted_from_rest"] = {"inverted_after": again["inverted_after"],
-                                            "kept": again["inverted_after"] < stats["inverted_after"]}
-            if again["inverted_after"] < stats["inverted_after"]:
-                X, stats["inverted_after"] = Y, again["inverted_after"]
+            # to the map as the tets allow (relax_valid: the rest shape has no inverted tet, and without it the
+            # pull never ran: a FAUST tet pair whose untangling left 1 of 8,000 tets got the unmoved rest shape,
+            # 0.77 x cbrt(volume) off its boundary, instead of 0.04); keep whichever has fewer inverted tets
+            Y, left = _pulled_rest_shape(source, boundary_ids, boundary_positions, anchor_weight, max_evaluations,
+                                         surface, rest_sign, report.sub(0.9, 1.0))
+            stats["restarted_from_rest"] = {"inverted_after": left, "kept": left < stats["inverted_after"]}
+            if left < stats["inverted_after"]:
+                X, stats["inverted_after"] = Y, left
         if surface is not None:
             _, _, off = locate_on_surface(X[boundary_ids], surface)
             freed[boundary_ids] = off > 1e-9 * np.ptp(surface.vertices, axis=0).max()
@@ -225,6 +221,30 @@ def place_volume(
                  boundary_shift_max=float(shift.max()) if shift.size else 0.0)
     report(1.0, "volume placed")
     return TetMesh(X, source.tets), stats
+
+
+def _pulled_rest_shape(source: TetMesh, boundary_ids: np.ndarray, boundary_positions: np.ndarray,
+                       anchor_weight: float, max_evaluations: int, surface: TriMesh | None, rest_sign: np.ndarray,
+                       report: Reporter) -> tuple[np.ndarray, int]:
+    """The rest shape on the boundary positions, pulled towards them: (n, 3) positions and their inverted tets.
+
+    First a pull that may fold tets on the way (it goes furthest: on a FAUST tet pair 0.04 x cbrt(volume) off
+    the positions, where the pure barrier stopped at 0.60), then, if folds are left, the barrier from the rest
+    shape (no step folds a tet), and last the unmoved rest shape, which has none.
+    """
+    rest = _rest_shape_on(source, boundary_ids, boundary_positions)
+    best, best_left = rest, int((tet_signed_volumes(rest, source.tets) * rest_sign <= 0).sum())
+    for attempt, start_eps in enumerate((1.0, None)):
+        Y = untangle(rest, source.tets, np.zeros(len(rest), dtype=bool), source.vertices,
+                     report.sub(0.5 * attempt, 0.5 * attempt + 0.5), anchors=boundary_ids,
+                     anchor_positions=boundary_positions, anchor_weight=anchor_weight,
+                     max_evaluations=max_evaluations, relax_valid=True, start_eps=start_eps)
+        if surface is not None:
+            Y = _project_boundary_where_valid(Y, source.tets, boundary_ids, surface, rest_sign)
+        left = int((tet_signed_volumes(Y, source.tets) * rest_sign <= 0).sum())
+        if left == 0 or left < best_left:
+            return Y, left
+    return best, best_left
 
 
 def _rest_shape_on(source: TetMesh, boundary_ids: np.ndarray, boundary_positions: np.ndarray) -> np.ndarray:

@@ -134,6 +134,7 @@ def untangle(
     max_evaluations: int = 20000,
     relax_valid: bool = False,
     stop_when_valid: bool = False,
+    start_eps: float | None = None,
     stats: dict | None = None,
 ) -> np.ndarray:
     """Move the free vertices of a tet mesh until no tet is inverted, keeping ``fixed`` ones in place.
@@ -169,6 +170,10 @@ def untangle(
     stop_when_valid : bool
         Stop after the first outer step that leaves no tet inverted, instead of waiting for the energy to
         settle (faster; the tets are valid but less evenly shaped).
+    start_eps : float, optional
+        The regularisation of the first step. None: 1 when some tet is inverted, else 1e-10, the barrier
+        itself, so that relaxing a valid mesh folds no tet; 1 on a valid mesh lets it move much further in
+        the same budget (a rest shape pulled onto a far pose) at the risk of folds left at the end.
     stats : dict, optional
         Filled with ``inverted_before``, ``inverted_after``, ``det_min_before/after``, ``outer_steps``,
         ``evaluations`` and the ``volume_ratio_min/max`` after (against the scaled reference).
@@ -279,7 +284,10 @@ def untangle(
     _, _, det = jacobians_of_free(X[free].ravel())
     info = {"inverted_before": int((det <= 0).sum()), "det_min_before": float(det.min()) if len(det) else 0.0}
     x = X[free].ravel()
-    eps = 1.0
+    # a valid start is relaxed with the barrier itself (eps ~ 0), so no step can fold a tet it did not have;
+    # eps = 1 would let the first minimisation fold tets it then has to undo (a rest shape pulled towards a
+    # map often ended with folds left when the budget ran out)
+    eps = float(start_eps) if start_eps is not None else 1.0 if info["inverted_before"] > 0 else 1e-10
     steps = 0
     if free_ids.size and len(tets) and (info["inverted_before"] > 0 or relax_valid):
         for steps in range(1, max_outer + 1):

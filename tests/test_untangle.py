@@ -95,6 +95,35 @@ def test_a_map_too_folded_to_untangle_restarts_from_the_rest_shape():
     assert stats["inverted_after"] == 0 and _inverted(placed.vertices, rest) == 0
 
 
+def test_a_restart_from_the_rest_shape_is_pulled_onto_the_map():
+    """When the budget runs out with folds left, the restart from the rest shape must still move towards the
+    given positions: the rest shape has no fold, and the pull used to be skipped for a valid mesh (a FAUST tet pair
+    got the unmoved rest shape, 0.77 x cbrt(volume) off; measured here: 0.611 unmoved, 0.439 pulled)."""
+    from core.placement import _rest_shape_on
+
+    rest, bent = twisted_bar((16, 4, 4), twist=np.pi / 2)
+    ids = rest.boundary.vertex_ids
+    positions = bent.vertices[ids] + np.random.default_rng(0).normal(scale=0.25, size=(len(ids), 3))
+    placed, stats = place_volume(rest, ids, positions, max_evaluations=30)
+    assert stats["restarted_from_rest"]["kept"] is True
+    assert stats["inverted_after"] == 0 and _inverted(placed.vertices, rest) == 0
+    unmoved = np.linalg.norm(_rest_shape_on(rest, ids, positions)[ids] - positions, axis=1).mean()
+    assert stats["boundary_shift_mean"] < 0.85 * unmoved
+
+
+def test_relaxing_a_valid_mesh_folds_no_tet():
+    """A valid start is relaxed with the barrier itself: every step keeps every tet positive."""
+    rest, bent = twisted_bar((12, 4, 4), twist=np.pi / 3)
+    ids = rest.boundary.vertex_ids
+    stats: dict = {}
+    out = untangle(rest.vertices, rest.tets, np.array([], dtype=np.int64), rest.vertices, anchors=ids,
+                   anchor_positions=bent.vertices[ids], relax_valid=True, max_evaluations=300, stats=stats)
+    assert stats["inverted_before"] == 0 and stats["inverted_after"] == 0 and _inverted(out, rest) == 0
+    assert stats["evaluations"] > 0
+    assert np.linalg.norm(out[ids] - bent.vertices[ids], axis=1).mean() < np.linalg.norm(
+        rest.vertices[ids] - bent.vertices[ids], axis=1).mean()
+
+
 def test_points_through_an_affine_placement_are_exact():
     rest = box_tet_mesh(4)
     A = np.array([[1.2, 0.3, 0.0], [0.0, 0.9, 0.2], [0.1, 0.0, 1.1]])
