@@ -194,11 +194,11 @@ def squared_distances(queries: np.ndarray, points: np.ndarray) -> np.ndarray:
     """
     queries = np.asarray(queries, dtype=np.float64)
     points = np.asarray(points, dtype=np.float64)
-    cost = queries @ points.T
-    cost *= -2.0
-    cost += np.einsum("ij,ij->i", queries, queries)[:, None]
-    cost += np.einsum("ij,ij->i", points, points)[None, :]
-    return cost
+    ones_q, ones_p = np.ones((len(queries), 1)), np.ones((len(points), 1))
+    # one product of [q, |q|^2, 1] and [-2 p, 1, |p|^2]: no further passes over the (n2, n1) result
+    left = np.hstack([queries, np.einsum("ij,ij->i", queries, queries)[:, None], ones_q])
+    right = np.hstack([-2.0 * points, ones_p, np.einsum("ij,ij->i", points, points)[:, None]])
+    return left @ right.T
 
 
 def _assign(queries: np.ndarray, points: np.ndarray) -> np.ndarray:

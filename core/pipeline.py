@@ -11,6 +11,7 @@ from __future__ import annotations
 
 import contextlib
 import hashlib
+import os
 import time
 from dataclasses import dataclass, field, fields, replace
 
@@ -64,8 +65,9 @@ class MatchOptions:
     :meth:`paper` gives the supplementary's Sec. H settings exactly.
 
     By default the correspondence is computed on the surfaces (the more accurate evidence on every shared
-    pair with ground truth), automatic maps use a 40 x 40 initial map with the orientation term and are
-    matched again when they look mirrored, and the source's tet mesh is placed in the target from that
+    pair with ground truth), automatic maps refine initial maps of several sizes with the orientation term
+    (:attr:`multi_start`), keep the most self-consistent one and are matched again when it looks mirrored,
+    shapes sharing one mesh get one-to-one rounds, and the source's tet mesh is placed in the target from that
     surface correspondence with no inverted tet (:mod:`core.placement`).
 
     Attributes
@@ -979,7 +981,10 @@ def _match_once(
         ]
         orient = [None, None]
         if options.orientation_weight > 0:
-            orient = [_orientation_ops(domains[c], lbos[c], descr[c], k0) for c in (0, 1)]
+            # the candidates of multi_start share one computation at their largest size (a map's operators are
+            # the leading block of a larger one's)
+            k_ops = max(k0, *MULTI_START_SIZES) if options.multi_start and options.correspondence == "auto" else k0
+            orient = [_orientation_ops(domains[c], lbos[c], descr[c], k0, k_ops, cache) for c in (0, 1)]
         terms = fmap_energy_terms(lbos[0], lbos[1], descr[0], descr[1], k0, k0, orient[0], orient[1])
         weights = replace(options.weights, orientation=options.orientation_weight)
         C0 = optimize_fmap(terms, constant_column(lbos[0], lbos[1], k0), weights, report=report)
@@ -1013,7 +1018,10 @@ def _match_once(
     report(0.9, "point maps")
     phi = [b.functions[:, :k_final] for b in bases]
     surface_feats = [None if f is None else on_surface(i, f) for i, f in enumerate(feats)]
-    surface_map = fmap_to_pointmap(C, on_surface(0, phi[0]), on_surface(1, phi[1]), report, *surface_feats)
+    if full_map is not None and options.space == "surface" and all(e is None for e in embeddings):
+        surface_map = full_map  # ZoomOut's last search was this one: the same functions on the same vertices
+    else:
+        surface_map = fmap_to_pointmap(C, on_surface(0, phi[0]), on_surface(1, phi[1]), report, *surface_feats)
     # the other direction, for retopology: C_21 ~ C^T for a near-orthogonal map
     source_surface_map = fmap_to_pointmap(C.T, on_surface(1, phi[1]), on_surface(0, phi[0]), report,
                                           *surface_feats[::-1])
@@ -1206,11 +1214,28 @@ def _eigenbases(domains: list, n_eigen: int, options: MatchOptions, report: Repo
         return [f.result() for f in futures]
 
 
+def ftetwild_threads(concurrent: int) -> int:
+    """Threads for each of ``concurrent`` fTetWild children: the cores this process may use, shared out.
+
+    fTetWild's threads are not free: one FAUST body (balanced) took 9.7-11.9 s of CPU with its default threads
+    and 7.9-9.7 s with one (``docs/tetrahedralization.md``). Two children with all cores each contend for them,
+    and beside :func:`match`'s surface correspondence every CPU second counts: the match is CPU-bound.
+    """
+    try:
+        cores = len(os.sched_getaffinity(0))
+    except AttributeError:  # macOS, Windows
+        cores = os.cpu_count() or 1
+    return max(1, cores // max(1, int(concurrent)))
+
+
 def _tetrahedralize_both(surfaces: list, options: MatchOptions, report: Reporter, cache, hits: list,
                          low_priority: bool = False) -> list:
-    """Both shapes' tet meshes, at the same time: each fTetWild runs in a child process of its own
-    (``low_priority``: below the caller's, :func:`core.tetrahedralize.tetrahedralize`)."""
+    """Both shapes' tet meshes, at the same time: each fTetWild runs in a child process of its own with half the
+    cores (:func:`ftetwild_threads`; ``low_priority``: below the caller's,
+    :func:`core.tetrahedralize.tetrahedralize`)."""
     from concurrent.futures import ThreadPoolExecutor
+
+    threads = ftetwild_threads(2)
 
     def one(i: int):
         key = tetrahedralize_key(surfaces[i], options.preset, options.edge_length_fac)
@@ -1218,7 +1243,7 @@ def _tetrahedralize_both(surfaces: list, options: MatchOptions, report: Reporter
                        report.cancel)
         return _cached(cache, key, hits, lambda: tetrahedralize(
             surfaces[i], options.preset, progress=sub, low_priority=low_priority,
-            edge_length_fac=options.edge_length_fac), sub.check)
+            edge_length_fac=options.edge_length_fac, num_threads=threads), sub.check)
 
     with ThreadPoolExecutor(max_workers=2) as pool:
         futures = [pool.submit(one, i) for i in (0, 1)]
@@ -1252,14 +1277,24 @@ def _place_volume(
     placed, stats = place_volume(source_tets, ids, positions, None if alg1 is None else alg1.vertices, stiffness,
                                  surface=surfaces[1], progress=report)
     keys = ("inverted_before", "inverted_after", "freed_boundary", "boundary_shift_mean", "boundary_shift_max",
-            "outer_steps", "evaluations")
+            "outer_steps", "evaluations", "restarted_from_rest")
     return placed, {"untangle": {k: stats[k] for k in keys if k in stats}}
 
 
-def _orientation_ops(mesh: TriMesh | TetMesh, lbo: Basis, descr: np.ndarray, k: int) -> list:
-    phi = lbo.functions[:, :k]
-    partners = None
-    if isinstance(mesh, TetMesh):
-        half = max(1, descr.shape[1] // 2)  # pair far-apart descriptors: their gradients are not parallel
-        partners = (np.arange(descr.shape[1]) + half) % descr.shape[1]
-    return list(orientation_operators(mesh, phi, descr, partners))
+def _orientation_ops(mesh: TriMesh | TetMesh, lbo: Basis, descr: np.ndarray, k: int, k_computed: int | None = None,
+                     cache=None) -> list:
+    """The ``(k, k)`` orientation operators of each descriptor, computed at ``k_computed >= k`` and kept in a
+    dict ``cache`` (not on disk: they are cheap to store but cheaper to recompute than to read back)."""
+    k_computed = min(max(k, k_computed or k), lbo.functions.shape[1])
+    key = ("orientation_operators", mesh_digest(mesh), lbo.size, hashlib.sha1(
+        np.ascontiguousarray(descr).tobytes()).hexdigest(), k_computed)
+    ops = cache.get(key) if isinstance(cache, dict) else None
+    if ops is None:
+        partners = None
+        if isinstance(mesh, TetMesh):
+            half = max(1, descr.shape[1] // 2)  # pair far-apart descriptors: their gradients are not parallel
+            partners = (np.arange(descr.shape[1]) + half) % descr.shape[1]
+        ops = orientation_operators(mesh, lbo.functions[:, :k_computed], descr, partners)
+        if isinstance(cache, dict):
+            cache[key] = ops
+    return list(ops[:, :k, :k])
