@@ -104,11 +104,11 @@ class MatchOptions:
         Energy weights (reference: 0.1 / 1 / 1e-3).
     orientation_weight : float or None
         Weight of the orientation-preserving term (0, the paper's energy, disables it; None, the
-        default: 0.01 for automatic maps, 0 otherwise). Its
+        default: :data:`AUTOMATIC_ORIENTATION_WEIGHT`, 0.03, for automatic maps, 0 otherwise). Its
         operators are scaled to the descriptor-commutativity ones, so one weight fits surfaces and
-        volumes. 0.01 with ``k_init=40`` more than halves the surface pipeline's automatic FAUST
-        error; for the volume the gain depends on the tet mesh (``docs/matching.md``). With a
-        20 x 20 map it does not help.
+        volumes. Automatic maps without it were worse on every shared pair (TOSCA dog 0.147 against
+        0.024); 0.03 beat 0.01 on hard non-isometric pairs and coarse tet meshes (``docs/matching.md``).
+        With landmarks it does not help.
     icp_iterations : int
         ICP refinement steps of the initial map (0: none).
     landmark_weight : float
@@ -150,7 +150,7 @@ class MatchOptions:
     retry_mirrored : bool
         With ``correspondence="auto"``: when the surface map looks mirrored
         (``diagnostics["surface_orientation_reversed"]`` above :data:`core.metrics.MIRRORED_SHARE`),
-        match again with ``k_init`` at least 40 and the orientation term (0.01 unless set) on the
+        match again with ``k_init`` at least 40 and the orientation term (0.03 unless set) on the
         same tets and bases, and keep the less mirrored result (``diagnostics["mirrored_retry"]``
         says what happened). On by default; the paper has no such step. FAUST 089 -> 090 surface:
         0.055 m -> 0.020 m.
@@ -276,8 +276,8 @@ class MatchOptions:
                 k_init = max(2, min(k_init, self.k_final, self.n_eigen))
         resolved = {
             "k_init": k_init,
-            "orientation_weight": (0.01 if automatic else 0.0) if self.orientation_weight is None
-            else self.orientation_weight,
+            "orientation_weight": (AUTOMATIC_ORIENTATION_WEIGHT if automatic else 0.0)
+            if self.orientation_weight is None else self.orientation_weight,
         }
         for name in ("n_eigen", "k_final", "zoomout_step", "fast_samples", "n_descriptors",
                      "descriptor_subsample", "orthoprods_k", "icp_iterations", "k_init", "bijective_iterations",
@@ -368,7 +368,7 @@ class MatchResult:
         other stages are the kept candidate's and the steps after it), sizes, ||C||_O, ||C||_L, flipped
         tets and volume ratios, and ``surface_orientation_reversed``: the share of the target surface the
         surface map mirrors (:func:`core.metrics.orientation_reversal`; above about 0.25 the map is partly
-        flipped left/right: add landmarks, or use ``k_init=40, orientation_weight=0.01``).
+        flipped left/right: add landmarks, or use ``k_init=40``).
     lbo_bases : (Basis, Basis) or None
         The Laplace-Beltrami bases of the two domains (the same objects as ``source_basis`` and
         ``target_basis`` for ``basis="lbo"``).
@@ -759,6 +759,13 @@ def _refine_one_to_one(result: MatchResult, options: MatchOptions, report: Repor
 #: TOSCA, 3,000 96.8-99.8% but horse 0.0261 against 0.0177 (``docs/matching.md``).
 FULL_COVERAGE_BLOCK = 1500
 
+#: The orientation term's weight for automatic maps (``MatchOptions(orientation_weight=None)``, the default; 0 with
+#: landmarks). 0.03 against 0.01 (session 20, the default match otherwise): 12 procedural non-isometric creature
+#: pairs summed error 0.661 -> 0.579 (legs 1.8 x: 0.095 -> 0.056; worse on two, legs 1.5 x with body 1.4 x:
+#: 0.050 -> 0.062), FAUST 0.0065 -> 0.0061, FAUST_r, TOSCA dog and horse the same within 0.0001, cat -> lion
+#: 0.0505 -> 0.0528, three FAUST tet pairs 0.0552 -> 0.0423 x cbrt(volume) (``docs/matching.md``).
+AUTOMATIC_ORIENTATION_WEIGHT = 0.03
+
 #: Initial-map sizes ``multi_start`` refines. Each costs one initial map and one ZoomOut (about 3.5 s at FAUST
 #: size); the product of the final maps' Laplacian commutativity and cycle distance picks among them. A fifth,
 #: 40, was dropped in session 18: on 20 measured pairs (shared surfaces, procedural creatures, FAUST tets) and
@@ -845,7 +852,8 @@ def _estimate(source, target, options: MatchOptions, automatic_size: bool, repor
         return first, options
     first_share = share(first)
     retry_options = replace(options, k_init=min(max(options.k_init, 40), options.k_final, options.n_eigen),
-                            orientation_weight=options.orientation_weight or 0.01, retry_mirrored=False)
+                            orientation_weight=options.orientation_weight or AUTOMATIC_ORIENTATION_WEIGHT,
+                            retry_mirrored=False)
     unchanged = (retry_options.k_init, retry_options.orientation_weight) == (options.k_init, options.orientation_weight)
     tried = any((o.k_init, o.orientation_weight) == (retry_options.k_init, retry_options.orientation_weight)
                 for o, _ in candidates)

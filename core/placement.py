@@ -230,7 +230,8 @@ def _pulled_rest_shape(source: TetMesh, boundary_ids: np.ndarray, boundary_posit
 
     First a pull that may fold tets on the way (it goes furthest: on a FAUST tet pair 0.04 x cbrt(volume) off
     the positions, where the pure barrier stopped at 0.60), then, if folds are left, the barrier from the rest
-    shape (no step folds a tet), and last the unmoved rest shape, which has none.
+    shape (no step folds a tet), and last the unmoved rest shape, which has none. The two pulls share
+    ``max_evaluations``.
     """
     rest = _rest_shape_on(source, boundary_ids, boundary_positions)
     best, best_left = rest, int((tet_signed_volumes(rest, source.tets) * rest_sign <= 0).sum())
@@ -238,7 +239,7 @@ def _pulled_rest_shape(source: TetMesh, boundary_ids: np.ndarray, boundary_posit
         Y = untangle(rest, source.tets, np.zeros(len(rest), dtype=bool), source.vertices,
                      report.sub(0.5 * attempt, 0.5 * attempt + 0.5), anchors=boundary_ids,
                      anchor_positions=boundary_positions, anchor_weight=anchor_weight,
-                     max_evaluations=max_evaluations, relax_valid=True, start_eps=start_eps)
+                     max_evaluations=max(1, max_evaluations // 2), relax_valid=True, start_eps=start_eps)
         if surface is not None:
             Y = _project_boundary_where_valid(Y, source.tets, boundary_ids, surface, rest_sign)
         left = int((tet_signed_volumes(Y, source.tets) * rest_sign <= 0).sum())

@@ -9,6 +9,7 @@ from conftest import DATA, data_file
 
 from core import TetMesh, read_mesh
 from core import experiments as E
+from core.pipeline import AUTOMATIC_ORIENTATION_WEIGHT
 from core.shapes import twisted_bar
 
 
@@ -95,7 +96,7 @@ def test_paper_settings_are_sec_h_and_the_defaults_are_the_product():
     assert paper.working_vertices is None  # the paper matches at full resolution
     assert MatchOptions().working_vertices == 8000
     product = MatchOptions().validated()
-    assert (product.space, product.k_init, product.orientation_weight) == ("surface", 40, 0.01)
+    assert (product.space, product.k_init, product.orientation_weight) == ("surface", 40, AUTOMATIC_ORIENTATION_WEIGHT)
     assert product.retry_mirrored and product.untangle
     with_landmarks = MatchOptions(correspondence="landmarks", landmarks=[[0, 0], [1, 1]]).validated()
     assert (with_landmarks.k_init, with_landmarks.orientation_weight) == (20, 0.0)

@@ -57,9 +57,8 @@ def test_the_kept_initial_map_is_the_most_self_consistent_and_fixes_a_widened_bo
 
 
 def test_eight_landmarks_fix_a_pair_the_automatic_match_gets_wrong(source):
-    """Legs 1.9 x as long: automatic measured 0.124 (kept 20; 0.155 with the 40 x 40 candidate; none under 0.12),
-    8 landmarks 0.057."""
-    target, truth = _target(source, limb_length=1.9)
+    """Legs 2.0 x as long: automatic measured 0.162 (0.190 with the orientation term 0.01), 8 landmarks 0.066."""
+    target, truth = _target(source, limb_length=2.0)
     cache: dict = {}
     auto = match(source[0], target, MatchOptions(transfer_volume=False), cache=cache)
     clicked = farthest_point_sampling(target.vertices, 8)

@@ -98,17 +98,17 @@ def test_a_map_too_folded_to_untangle_restarts_from_the_rest_shape():
 def test_a_restart_from_the_rest_shape_is_pulled_onto_the_map():
     """When the budget runs out with folds left, the restart from the rest shape must still move towards the
     given positions: the rest shape has no fold, and the pull used to be skipped for a valid mesh (a FAUST tet pair
-    got the unmoved rest shape, 0.77 x cbrt(volume) off; measured here: 0.611 unmoved, 0.439 pulled)."""
+    got the unmoved rest shape, 0.77 x cbrt(volume) off; measured here: 0.611 unmoved, 0.468 pulled)."""
     from core.placement import _rest_shape_on
 
     rest, bent = twisted_bar((16, 4, 4), twist=np.pi / 2)
     ids = rest.boundary.vertex_ids
     positions = bent.vertices[ids] + np.random.default_rng(0).normal(scale=0.25, size=(len(ids), 3))
-    placed, stats = place_volume(rest, ids, positions, max_evaluations=30)
+    placed, stats = place_volume(rest, ids, positions, max_evaluations=50)
     assert stats["restarted_from_rest"]["kept"] is True
     assert stats["inverted_after"] == 0 and _inverted(placed.vertices, rest) == 0
     unmoved = np.linalg.norm(_rest_shape_on(rest, ids, positions)[ids] - positions, axis=1).mean()
-    assert stats["boundary_shift_mean"] < 0.85 * unmoved
+    assert stats["boundary_shift_mean"] < 0.85 * unmoved  # measured 0.77 x
 
 
 def test_relaxing_a_valid_mesh_folds_no_tet():

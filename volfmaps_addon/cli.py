@@ -26,6 +26,7 @@ import bpy
 
 from ..core import VolFMapsError, read_mesh
 from ..core.mesh import TetMesh
+from ..core.pipeline import AUTOMATIC_ORIENTATION_WEIGHT
 from .bridge import new_mesh_object, set_attribute
 from .properties import MULTI_START_TEXT
 
@@ -94,8 +95,8 @@ def _parser() -> argparse.ArgumentParser:
                        help=f"initial functional-map size (default 0: automatic; without landmarks {MULTI_START_TEXT} "
                             "are tried and the most self-consistent map is kept; 20 with landmarks)")
         m.add_argument("--orientation-weight", type=float, default=-1.0,
-                       help="weight of the orientation-preserving term (default -1: automatic, 0.01 without "
-                            "landmarks, 0 with)")
+                       help="weight of the orientation-preserving term (default -1: automatic, "
+                            f"{AUTOMATIC_ORIENTATION_WEIGHT:g} without landmarks, 0 with)")
         m.add_argument("--no-retry-mirrored", action="store_true",
                        help="keep an automatic map even when it looks mirrored (default: retry it with a 40 "
                             "initial map and the orientation term)")

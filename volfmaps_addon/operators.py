@@ -228,8 +228,7 @@ class VOLFMAPS_OT_match(_PairOperator, bpy.types.Operator):
                                      "landmarks (the shapes may be too symmetric to match automatically)")
         elif reversed_share is not None and reversed_share > MIRRORED_SHARE:
             self.report({"WARNING"}, f"the map mirrors {reversed_share:.0%} of {payload['target']}'s surface "
-                                     "(a left/right flip): add landmarks, or set Initial map 40 and "
-                                     "Orientation term 0.01")
+                                     "(a left/right flip): add landmarks, or set Initial map 40")
         if d.get("main_parts_only"):
             self.report({"INFO"}, "the meshes have different numbers of loose pieces: matched their largest pieces; "
                                   "the other pieces follow the nearest point of the body")

@@ -8,7 +8,7 @@ import bpy
 from bpy.props import BoolProperty, EnumProperty, FloatProperty, IntProperty, PointerProperty, StringProperty
 
 from ..core import MatchOptions
-from ..core.pipeline import MULTI_START_SIZES
+from ..core.pipeline import AUTOMATIC_ORIENTATION_WEIGHT, MULTI_START_SIZES
 
 #: The initial-map sizes automatic matching tries, as the help texts say them ("10, 15, 20 and 30").
 MULTI_START_TEXT = ", ".join(map(str, MULTI_START_SIZES[:-1])) + f" and {MULTI_START_SIZES[-1]}"
@@ -102,8 +102,8 @@ class VolFMapsSettings(bpy.types.PropertyGroup):
                                     "kept; 20 with landmarks; the paper uses 20)")
     orientation_weight: FloatProperty(
         name="Orientation term", default=-1.0, min=-1.0, max=10.0, precision=3,
-        description="Weight of the term that keeps maps from mirroring left and right. -1: automatic (0.01 "
-                    "for automatic matching, where it more than halves the FAUST error; 0 with landmarks)",
+        description="Weight of the term that keeps maps from mirroring left and right. -1: automatic "
+                    f"({AUTOMATIC_ORIENTATION_WEIGHT:g} for automatic matching, the measured best; 0 with landmarks)",
     )
     untangle: BoolProperty(
         name="Untangle volume", default=True,
