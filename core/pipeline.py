@@ -130,8 +130,8 @@ class MatchOptions:
         :data:`MULTI_START_SIZES` (10, 15, 20, 30) and keep the most self-consistent map: the smallest
         product of its Laplacian commutativity and its cycle distance (:func:`core.metrics.cycle_distance`)
         (default True; False in :meth:`paper`). On FAUST, FAUST_r, TOSCA dog, TOSCA horse and cat -> lion this
-        picks the most accurate candidate or one within 0.0003 of it (cat -> lion: 0.197 with 20 and 40 only
-        -> 0.0505; ``docs/matching.md``).
+        picks the most accurate candidate or one within 0.0003 of it (measured with the orientation term 0.01;
+        cat -> lion: 0.197 with 20 and 40 only -> 0.0505; ``docs/matching.md``).
     transfer_volume : bool
         Also place the source tet mesh in the target.
     placement : {"auto", "boundary", "alg1"}

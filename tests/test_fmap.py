@@ -9,6 +9,7 @@ from core.descriptors import hks, wkm, wks
 from core.fmap import FmapEnergyWeights, _energy_and_grad, fmap_energy_terms
 from core.gradients import gradient_operator, orientation_operator, orientation_operators
 from core.operators import laplacian
+from core.pipeline import AUTOMATIC_ORIENTATION_WEIGHT
 from core.pointmap import (
     farthest_point_sampling,
     fmap_to_pointmap,
@@ -114,6 +115,24 @@ def test_batched_orientation_operators_equal_the_single_ones(monkeypatch, group_
     assert np.abs(single).max() > 1e-6
 
 
+def test_orientation_operators_of_a_small_map_are_the_leading_block_of_a_larger_ones():
+    """multi_start's candidates share one computation at their largest size (core.pipeline._orientation_ops)."""
+    from core.pipeline import _orientation_ops
+
+    surface = icosphere(2)
+    surface = TriMesh(surface.vertices * [1.0, 0.7, 0.5], surface.faces)
+    lbo = eigen_basis(surface, 40)
+    d = np.random.default_rng(4).standard_normal((surface.n_vertices, 5))
+    cache: dict = {}
+    shared = np.stack(_orientation_ops(surface, lbo, d, 10, 30, cache))
+    direct = orientation_operators(surface, lbo.functions[:, :10], d)
+    assert shared.shape == (5, 10, 10)
+    assert np.abs(shared - direct).max() < 1e-10 * np.abs(direct).max()
+    assert len(cache) == 1 and next(iter(cache.values())).shape == (5, 30, 30)
+    again = np.stack(_orientation_ops(surface, lbo, d, 20, 30, cache))  # read from the cache
+    assert len(cache) == 1 and np.array_equal(again[:, :10, :10], shared)
+
+
 def test_alg1_and_alg2_on_a_known_deformation(bar_pair):
     rest, bent = bar_pair
     bm, bn = cmh_basis(rest, 60, replace_last=False), cmh_basis(bent, 60, replace_last=False)
@@ -154,13 +173,13 @@ def test_orientation_term_cures_the_cactus_left_right_flip(cactus):
     sample = np.arange(0, b.n_vertices, 5)
     cache: dict = {}
     paper = match(a, b, MatchOptions.paper(), cache=cache)
-    tuned = match(a, b, MatchOptions.paper(k_init=40, orientation_weight=0.01), cache=cache)
+    tuned = match(a, b, MatchOptions.paper(k_init=40, orientation_weight=AUTOMATIC_ORIENTATION_WEIGHT), cache=cache)
     paper_err = metrics.geodesic_error(paper.volume_map, truth, a, sample=sample).mean()
     tuned_err = metrics.geodesic_error(tuned.volume_map, truth, a, sample=sample).mean()
     assert paper_err > 0.1  # measured 0.143, 32% flipped tets
-    assert tuned_err < 0.05 and tuned_err < 0.3 * paper_err  # measured 0.024
-    assert metrics.flipped_tets(tuned.transferred_volume, a) < 9.72  # the paper's Table 3 ZoomOut average
-    assert metrics.coverage(tuned.volume_map, a) > 0.9  # measured 95.8%
+    assert tuned_err < 0.05 and tuned_err < 0.3 * paper_err  # measured 0.026 (0.024 with the term at 0.01)
+    assert metrics.flipped_tets(tuned.transferred_volume, a) < 9.72  # the paper's Table 3 ZoomOut average; 5.3%
+    assert metrics.coverage(tuned.volume_map, a) > 0.9  # measured 95.4%
     # the mirrored-map check finds the flip without ground truth and retries with those settings
     assert paper.diagnostics["surface_orientation_reversed"] > metrics.MIRRORED_SHARE  # measured 0.35
     retried = match(a, b, MatchOptions.paper(retry_mirrored=True), cache=cache)
