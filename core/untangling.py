@@ -199,6 +199,8 @@ def untangle(
     ref = X0 if reference_vertices is None else np.asarray(reference_vertices, dtype=np.float64)
     if ref.shape != X0.shape or not np.isfinite(ref).all():
         raise VolFMapsError(f"reference_vertices must be finite and of shape {X0.shape}")
+    if start_eps is not None and not (isinstance(start_eps, (int, float)) and 0 < start_eps < np.inf):
+        raise VolFMapsError(f"start_eps must be a positive number (or None: chosen from the start), got {start_eps!r}")
     fixed_mask = _as_fixed_mask(fixed, n)
     if anchors is not None:
         anchors = np.asarray(anchors, dtype=np.int64).ravel()

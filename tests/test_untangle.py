@@ -120,6 +120,8 @@ def test_relaxing_a_valid_mesh_folds_no_tet():
                    anchor_positions=bent.vertices[ids], relax_valid=True, max_evaluations=300, stats=stats)
     assert stats["inverted_before"] == 0 and stats["inverted_after"] == 0 and _inverted(out, rest) == 0
     assert stats["evaluations"] > 0
+    with pytest.raises(VolFMapsError, match="start_eps"):
+        untangle(rest.vertices, rest.tets, ids, start_eps=0.0)
     assert np.linalg.norm(out[ids] - bent.vertices[ids], axis=1).mean() < np.linalg.norm(
         rest.vertices[ids] - bent.vertices[ids], axis=1).mean()
 
