@@ -1292,17 +1292,18 @@ def _place_volume(
 def _orientation_ops(mesh: TriMesh | TetMesh, lbo: Basis, descr: np.ndarray, k: int, k_computed: int | None = None,
                      cache=None) -> list:
     """The ``(k, k)`` orientation operators of each descriptor, computed at ``k_computed >= k`` and kept in a
-    dict ``cache`` (not on disk: they are cheap to store but cheaper to recompute than to read back)."""
+    dict ``cache`` (not in a :class:`core.DiskCache`: cheaper to recompute than to read back; not listed in the
+    cache hits)."""
     k_computed = min(max(k, k_computed or k), lbo.functions.shape[1])
     key = ("orientation_operators", mesh_digest(mesh), lbo.size, hashlib.sha1(
         np.ascontiguousarray(descr).tobytes()).hexdigest(), k_computed)
-    ops = cache.get(key) if isinstance(cache, dict) else None
-    if ops is None:
+
+    def compute() -> np.ndarray:
         partners = None
         if isinstance(mesh, TetMesh):
             half = max(1, descr.shape[1] // 2)  # pair far-apart descriptors: their gradients are not parallel
             partners = (np.arange(descr.shape[1]) + half) % descr.shape[1]
-        ops = orientation_operators(mesh, lbo.functions[:, :k_computed], descr, partners)
-        if isinstance(cache, dict):
-            cache[key] = ops
+        return orientation_operators(mesh, lbo.functions[:, :k_computed], descr, partners)
+
+    ops = _cached(cache if isinstance(cache, dict) else None, key, [], compute)
     return list(ops[:, :k, :k])

@@ -209,8 +209,9 @@ def place_volume(
             # 0.77 x cbrt(volume) off its boundary, instead of 0.04); keep whichever has fewer inverted tets
             Y, left = _pulled_rest_shape(source, boundary_ids, boundary_positions, anchor_weight, max_evaluations,
                                          surface, rest_sign, report.sub(0.9, 1.0))
-            stats["restarted_from_rest"] = {"inverted_after": left, "kept": left < stats["inverted_after"]}
-            if left < stats["inverted_after"]:
+            kept = left < stats["inverted_after"]
+            stats["restarted_from_rest"] = {"inverted_after": left, "kept": kept}
+            if kept:
                 X, stats["inverted_after"] = Y, left
         if surface is not None:
             _, _, off = locate_on_surface(X[boundary_ids], surface)
@@ -234,7 +235,7 @@ def _pulled_rest_shape(source: TetMesh, boundary_ids: np.ndarray, boundary_posit
     ``max_evaluations``.
     """
     rest = _rest_shape_on(source, boundary_ids, boundary_positions)
-    best, best_left = rest, int((tet_signed_volumes(rest, source.tets) * rest_sign <= 0).sum())
+    rest_left = int((tet_signed_volumes(rest, source.tets) * rest_sign <= 0).sum())  # 0 unless tets are flat
     for attempt, start_eps in enumerate((1.0, None)):
         Y = untangle(rest, source.tets, np.zeros(len(rest), dtype=bool), source.vertices,
                      report.sub(0.5 * attempt, 0.5 * attempt + 0.5), anchors=boundary_ids,
@@ -243,9 +244,9 @@ def _pulled_rest_shape(source: TetMesh, boundary_ids: np.ndarray, boundary_posit
         if surface is not None:
             Y = _project_boundary_where_valid(Y, source.tets, boundary_ids, surface, rest_sign)
         left = int((tet_signed_volumes(Y, source.tets) * rest_sign <= 0).sum())
-        if left == 0 or left < best_left:
+        if left == 0 or left < rest_left:
             return Y, left
-    return best, best_left
+    return rest, rest_left
 
 
 def _rest_shape_on(source: TetMesh, boundary_ids: np.ndarray, boundary_positions: np.ndarray) -> np.ndarray:
