@@ -26,8 +26,9 @@ finds the same optimum as SciPy's in 4.0-4.5 s against 5.4-7.2 s at 6,890 vertic
 lapx's sparse ``lapmod`` had returned maps twice as wrong on plain nearest-neighbour candidates, whose graph
 lacked a one-to-one map; with the previous round's map added to the candidates (:func:`sparse_assignment`) one
 always exists. The refinement's default: a dense first round (:data:`DENSE_FIRST_ROUNDS`: it repairs what is
-far off), then rounds on about 50 candidates each way (:data:`ASSIGNMENT_CANDIDATES`): on FAUST 0.00825 m
-against six dense rounds' 0.00851 m, in about 2.3 s a sparse round against 4.5 s a dense one. The costs are
+far off), then rounds among mesh neighbours of the previous map and of the nearest neighbours
+(:func:`local_assignment`, about 0.8 s a round at 6,890 vertices against 4.5 s a dense one and 2.3 s on the 50
+spectrally nearest candidates each way, :data:`ASSIGNMENT_CANDIDATES`; on FAUST the same 0.00773 m). The costs are
 an ``n2 x n1`` float64 array either way, so the refinement runs only up to :data:`MAX_ASSIGNMENT_CELLS`
 (larger inputs are matched on proxies by default, :mod:`core.proxy`).
 """
@@ -35,6 +36,7 @@ an ``n2 x n1`` float64 array either way, so the refinement runs only up to :data
 from __future__ import annotations
 
 import numpy as np
+import scipy.sparse as sp
 from scipy.optimize import linear_sum_assignment
 from scipy.spatial.distance import cdist
 
@@ -52,8 +54,9 @@ except ImportError:
     _lapmod = None
 
 __all__ = ["MAX_ASSIGNMENT_CELLS", "ASSIGNMENT_CANDIDATES", "DENSE_FIRST_ROUNDS", "assignment_map",
-           "bijective_refine", "candidate_graph", "inverse_map", "linear_assignment", "nearby_assignment",
-           "sparse_assignment", "squared_distances", "to_permutation"]
+           "bijective_refine", "candidate_graph", "inverse_map", "linear_assignment", "local_assignment",
+           "local_candidate_graph", "mesh_rings", "nearby_assignment", "sparse_assignment", "squared_distances",
+           "to_permutation"]
 
 #: Largest ``n_target * n_source`` the refinement assigns (costs of 8 bytes each: 1.3 GB at the limit;
 #: two 12,000-vertex shapes). The default working resolution (8,000) keeps below it.
@@ -80,6 +83,9 @@ _LAPMOD_COST_SCALE = 1e4
 #: global reassignment also helped FAUST's surfaces (0.00825 m against 0.00854 m all sparse).
 DENSE_FIRST_ROUNDS = 1
 
+#: Candidate pairs whose costs :func:`local_candidate_graph` computes at a time (memory: 200 bytes per dimension).
+_PAIR_CHUNK = 65_536
+
 #: Rows of the costs :func:`candidate_graph` reads at a time (each chunk is copied once by ``np.partition``).
 _ROW_CHUNK = 1024
 
@@ -94,6 +100,7 @@ def assignment_map(
     report: Reporter | None = None,
     candidates: int | None = None,
     backbone: np.ndarray | None = None,
+    neighbourhoods: tuple[sp.spmatrix, sp.spmatrix] | None = None,
 ) -> np.ndarray:
     """One-to-one point map of a functional map: a linear assignment in the spectral embedding.
 
@@ -117,6 +124,9 @@ def assignment_map(
     backbone : (n2,) int ndarray, optional
         A permutation of the source vertices (e.g. the previous assignment) whose pairs join the candidates,
         so that a one-to-one map exists among them.
+    neighbourhoods : (source rings, target rings), optional
+        With ``candidates`` and a ``backbone``: take the candidates from these mesh neighbourhoods
+        (:func:`local_assignment`) instead of the spectrally nearest ones.
 
     Returns
     -------
@@ -138,6 +148,8 @@ def assignment_map(
     arrays = {"queries": queries, "points": points}
     if sparse:
         arrays["backbone"] = np.asarray(backbone, dtype=np.int64)
+    if sparse and neighbourhoods is not None:
+        return local_assignment(queries, points, arrays["backbone"], *neighbourhoods)
     options = {"candidates": int(candidates)} if sparse else {}
     if not child_process or sparse:  # a sparse round takes about 2 s at 6,890 vertices: a child would add 1 s
         return _assignment_arrays(**arrays, **options)[0]["p2p"]
@@ -336,20 +348,146 @@ def sparse_assignment(cost: np.ndarray, candidates: int, backbone: np.ndarray) -
         raise VolFMapsError("the one-to-one assignment got non-finite costs (a NaN or infinite spectral "
                             "embedding: check the meshes for degenerate parts, or set bijective_iterations=0)")
     if _lapmod is not None and n > 1:
-        data, indptr, indices = candidate_graph(cost, candidates, backbone)
-        top = float(data.max())
-        if top > 0.0:  # LAPMOD refuses costs of 1e6 and more; the optimum does not depend on the scale
-            data *= _LAPMOD_COST_SCALE / top
-        try:  # lapx's wrapper checks its input
-            x = np.asarray(_lapmod(n, data, indptr, indices, return_cost=False)[0], dtype=np.int64)
-        except ValueError:
-            x = None
-        if x is not None and x.shape == (n,) and np.array_equal(np.sort(x), np.arange(n)):
+        x = _solve_sparse(n, *candidate_graph(cost, candidates, backbone))
+        if x is not None:
             return x
     rows, cols = linear_assignment(cost)
     p2p = np.empty(n, dtype=np.int64)
     p2p[rows] = cols
     return p2p
+
+
+def _solve_sparse(n: int, data: np.ndarray, indptr: np.ndarray, indices: np.ndarray) -> np.ndarray | None:
+    """LAPMOD on CSR candidate costs (non-negative, each row sorted): the permutation, or None where it failed."""
+    top = float(data.max())
+    if top > 0.0:  # LAPMOD refuses costs of 1e6 and more; the optimum does not depend on the scale
+        data = data * (_LAPMOD_COST_SCALE / top)
+    try:  # lapx's wrapper checks its input
+        x = np.asarray(_lapmod(n, data, indptr.astype(np.int32), indices.astype(np.int32),
+                               return_cost=False)[0], dtype=np.int64)
+    except ValueError:
+        return None
+    if x.shape == (n,) and np.array_equal(np.sort(x), np.arange(n)):
+        return x
+    return None
+
+
+def mesh_rings(faces: np.ndarray, n_vertices: int, rings: int) -> sp.csr_matrix:
+    """Which vertices lie within ``rings`` edges of each other: a boolean ``(n, n)`` CSR matrix, diagonal included.
+
+    Parameters
+    ----------
+    faces : (m, 3) int ndarray
+    n_vertices : int
+    rings : int
+        At least 1.
+
+    Returns
+    -------
+    (n_vertices, n_vertices) bool csr_matrix
+    """
+    faces = np.asarray(faces, dtype=np.int64).reshape(-1, 3)
+    if int(rings) < 1:
+        raise VolFMapsError(f"mesh_rings needs at least 1 ring, got {rings!r}")
+    i, j = faces[:, [0, 1, 2, 1, 2, 0]].ravel(), faces[:, [1, 2, 0, 0, 1, 2]].ravel()
+    step = (sp.csr_matrix((np.ones(len(i), dtype=bool), (i, j)), shape=(n_vertices, n_vertices))
+            + sp.identity(n_vertices, dtype=bool, format="csr")).tocsr()
+    reach = step
+    for _ in range(int(rings) - 1):
+        reach = (reach @ step).astype(bool)
+    return reach.tocsr()
+
+
+def _selection(p2p: np.ndarray, n: int) -> sp.csr_matrix:
+    """``(len(p2p), n)`` boolean matrix with row ``i`` selecting column ``p2p[i]``."""
+    return sp.csr_matrix((np.ones(len(p2p), dtype=bool), (np.arange(len(p2p)), p2p)), shape=(len(p2p), n))
+
+
+def local_candidate_graph(queries: np.ndarray, points: np.ndarray, backbone: np.ndarray, rings1: sp.spmatrix,
+                          rings2: sp.spmatrix) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """The candidates of :func:`local_assignment` and their costs, as CSR arrays.
+
+    Target vertex ``i``'s candidate sources: those near its ``backbone`` partner and near its nearest neighbour
+    in the embedding (rows of ``rings1``), and the ``backbone`` partners of the targets near it (rows of
+    ``rings2``). Costs are squared embedding distances, minus each row's and then each column's smallest.
+
+    Parameters
+    ----------
+    queries : (n, d) float ndarray
+        The target vertices' embedding.
+    points : (n, d) float ndarray
+        The source vertices' embedding.
+    backbone : (n,) int ndarray
+        A permutation of ``range(n)``.
+    rings1, rings2 : (n, n) sparse matrices
+        Neighbourhoods on the source and the target (:func:`mesh_rings`), diagonals included.
+
+    Returns
+    -------
+    data : (m,) float64 ndarray
+    indptr : (n + 1,) int64 ndarray
+    indices : (m,) int64 ndarray
+        Each row's candidates, ascending.
+    """
+    n = len(points)
+    nearest = nearest_neighbors(queries, points)
+    graph = (_selection(backbone, n) @ rings1 + _selection(nearest, n) @ rings1
+             + rings2 @ _selection(backbone, n)).tocsr()
+    graph.sort_indices()
+    indptr, indices = graph.indptr.astype(np.int64), graph.indices.astype(np.int64)
+    rows = np.repeat(np.arange(n), np.diff(indptr))
+    data = np.empty(len(rows))
+    for start in range(0, len(rows), _PAIR_CHUNK):
+        r, c = rows[start:start + _PAIR_CHUNK], indices[start:start + _PAIR_CHUNK]
+        data[start:start + _PAIR_CHUNK] = np.square(queries[r] - points[c]).sum(axis=1)
+    data -= np.minimum.reduceat(data, indptr[:-1])[rows]  # every row holds its backbone pair: none is empty
+    column_min = np.full(n, np.inf)
+    np.minimum.at(column_min, indices, data)
+    data -= column_min[indices]
+    return data, indptr, indices
+
+
+def local_assignment(queries: np.ndarray, points: np.ndarray, backbone: np.ndarray, rings1: sp.spmatrix,
+                     rings2: sp.spmatrix) -> np.ndarray:
+    """A linear assignment among mesh neighbours of the previous map and of the nearest neighbours.
+
+    Why: :func:`sparse_assignment` needs the dense ``n x n`` costs to find each vertex's spectrally nearest
+    candidates (about 2.3 s a round at 6,890 vertices). Once a dense round has put the map roughly in place,
+    the right partner lies near the previous one, or near where the embedding now points: two mesh rings of
+    both (:func:`local_candidate_graph`, about 27 candidates a vertex on FAUST) take about 0.8 s a round, and
+    five such rounds after the dense one reached the same FAUST map (0.00773 m) as the spectral candidates
+    (``docs/matching.md``). Without lapx, or should LAPMOD fail, the dense assignment.
+
+    Parameters
+    ----------
+    queries : (n, d) float ndarray
+        The target vertices' embedding.
+    points : (n, d) float ndarray
+        The source vertices' embedding.
+    backbone : (n,) int ndarray
+        A permutation of ``range(n)`` (the previous assignment); its pairs are candidates.
+    rings1, rings2 : (n, n) sparse matrices
+        Neighbourhoods on the source and the target (:func:`mesh_rings`).
+
+    Returns
+    -------
+    (n,) int64 ndarray
+        Each target vertex's source vertex, a permutation.
+    """
+    n = len(points)
+    backbone = np.asarray(backbone, dtype=np.int64)
+    if queries.shape[0] != n or backbone.shape != (n,) or not np.array_equal(np.sort(backbone), np.arange(n)) \
+            or rings1.shape != (n, n) or rings2.shape != (n, n):
+        raise VolFMapsError("local_assignment needs as many target as source vertices, a permutation of the "
+                            "source vertices as its backbone and (n, n) neighbourhoods")
+    if not (np.isfinite(queries).all() and np.isfinite(points).all()):
+        raise VolFMapsError("the one-to-one assignment got non-finite costs (a NaN or infinite spectral "
+                            "embedding: check the meshes for degenerate parts, or set bijective_iterations=0)")
+    if _lapmod is not None and n > 1:
+        x = _solve_sparse(n, *local_candidate_graph(queries, points, backbone, rings1, rings2))
+        if x is not None:
+            return x
+    return _assign(queries, points)
 
 
 def inverse_map(p2p_21: np.ndarray, n1: int, fallback_12: np.ndarray) -> np.ndarray:
@@ -386,6 +524,7 @@ def bijective_refine(
     unstable: tuple[float, float] | None = None,
     child_process: bool = False,
     candidates: int | None = None,
+    neighbourhoods: tuple[sp.spmatrix, sp.spmatrix] | None = None,
 ) -> tuple[np.ndarray, np.ndarray | None, list[float]]:
     """Alternate one-to-one point maps and functional maps fitted to them, at the size of ``C_12``.
 
@@ -399,7 +538,8 @@ def bijective_refine(
         Lumped masses of shape 2's vertices: the fit is ``argmin_C sum_i w_i |C^T phi2_i - phi1_p(i)|^2``
         (for a mass-orthonormal basis, ``Phi2^T A2 Phi1[p]`` as in ZoomOut).
     iterations : int
-        Assignments (each about 4.5 s at 6,890 vertices dense, 2.3 s sparse). At least 1.
+        Assignments (each about 4.5 s at 6,890 vertices dense, 2.3 s on spectral candidates, 0.8 s on mesh
+        rings). At least 1.
     features1, features2 : optional
         See :func:`assignment_map`.
     progress, cancel
@@ -419,6 +559,9 @@ def bijective_refine(
         With as many target as source vertices, solve each assignment after the first :data:`DENSE_FIRST_ROUNDS`
         among about this many candidate partners per vertex (:func:`sparse_assignment`; e.g.
         :data:`ASSIGNMENT_CANDIDATES`), the previous assignment among them. None: dense assignments.
+    neighbourhoods : (source rings, target rings), optional
+        With ``candidates``: the rounds after the dense ones take their candidates from these mesh
+        neighbourhoods (:func:`mesh_rings`, :func:`local_assignment`) instead of the spectrally nearest ones.
 
     Returns
     -------
@@ -443,7 +586,8 @@ def bijective_refine(
         backbone = None
         if candidates is not None and len(phi1) == len(phi2) and it >= DENSE_FIRST_ROUNDS:
             backbone = previous if it > 0 else to_permutation(previous, len(phi1))  # DENSE_FIRST_ROUNDS = 0
-        p2p = assignment_map(C, phi1, phi2, features1, features2, child_process, report, candidates, backbone)
+        p2p = assignment_map(C, phi1, phi2, features1, features2, child_process, report, candidates, backbone,
+                             neighbourhoods)
         changed.append(float(np.mean(p2p != previous)))
         if unstable is not None and changed[-1] > unstable[0 if it == 0 else 1]:
             return np.array(C_12, dtype=np.float64), None, changed

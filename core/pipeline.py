@@ -162,8 +162,8 @@ class MatchOptions:
         mesh (:func:`shared_mesh`: same vertices and faces, a fitted template, where a bijection is the truth),
         else 0; 0 in :meth:`paper`. Tet pairs sharing one mesh also get a one-to-one volume map.
         FAUST 089 -> 090: automatic 0.0136 -> 0.0085 m (from the 10 x 10 start; 0.0203 -> 0.0158 m from the
-        40 x 40 one), 5 landmarks 0.0164 -> 0.0085 m, coverage 87% -> 100%, about 2.3 s per sparse round at
-        6,890 vertices (:attr:`assignment_candidates`; 4.5 s dense). Between differently meshed
+        40 x 40 one), 5 landmarks 0.0164 -> 0.0085 m, coverage 87% -> 100%, about 0.8 s per sparse round at
+        6,890 vertices (:attr:`candidate_rings`; 4.5 s dense). Between differently meshed
         shapes a bijection is not the truth and it made maps worse (FAUST_r 0.0125 -> 0.0356, TOSCA dog on
         proxies 0.0245 -> 0.0501; ``docs/matching.md``).
     assignment_candidates : int or None
@@ -173,6 +173,13 @@ class MatchOptions:
         :data:`core.bijective.ASSIGNMENT_CANDIDATES`, 50). None: dense assignments, every pair a candidate (the
         exact optimum of each round). FAUST 089 -> 090 automatic, six rounds: 0.00825 m in 21 s against the dense
         rounds' 0.00851 m in 29 s; on easy pairs, where a dense round takes under 1 s, a sparse one is slower.
+    candidate_rings : int or None
+        Where the candidates of those rounds come from. An integer (default 2): each target vertex's candidate
+        sources are the source vertices within this many edges of its previous partner and of its nearest
+        neighbour in the embedding, and the previous partners of the target vertices within as many edges of it
+        (:func:`core.bijective.local_assignment`); no dense costs are computed. None: the spectrally nearest
+        :attr:`assignment_candidates` each way (:func:`core.bijective.sparse_assignment`). FAUST 089 -> 090
+        automatic: the same 0.00773 m, five rounds in 4.1 s against 12.6 s (``docs/matching.md``).
     full_coverage : bool
         Make the surface map cover the source when the two surfaces do not share one mesh (default False):
         each source vertex is placed on the target by the precise map (:meth:`MatchResult.source_surface_points`),
@@ -187,7 +194,7 @@ class MatchOptions:
         tet pairs sharing one mesh).
     child_processes : bool
         Solve the eigenbases (both shapes at once) and the dense one-to-one assignments in child processes of
-        the same Python (default True; sparse rounds, :attr:`assignment_candidates`, run here: about 2 s each
+        the same Python (default True; sparse rounds, :attr:`assignment_candidates`, run here: about 1 s each
         at 6,890 vertices, where a child would add 1 s):
         a crash in the native solvers becomes a :class:`core.ChildProcessFailed` instead of
         ending the process (in Blender, the artist's session), a cancel ends them within 0.1 s (an assignment
@@ -227,6 +234,7 @@ class MatchOptions:
     working_vertices: int | None = 8000
     bijective_iterations: int | None = None
     assignment_candidates: int | None = 50
+    candidate_rings: int | None = 2
     full_coverage: bool = False
     child_processes: bool = True
     fit_map_size: bool = False
@@ -281,9 +289,9 @@ class MatchOptions:
         }
         for name in ("n_eigen", "k_final", "zoomout_step", "fast_samples", "n_descriptors",
                      "descriptor_subsample", "orthoprods_k", "icp_iterations", "k_init", "bijective_iterations",
-                     "assignment_candidates"):
+                     "assignment_candidates", "candidate_rings"):
             value = resolved.get(name, getattr(self, name))
-            if value is None and name in ("bijective_iterations", "assignment_candidates"):
+            if value is None and name in ("bijective_iterations", "assignment_candidates", "candidate_rings"):
                 continue
             if isinstance(value, bool) or not isinstance(value, (int, np.integer)):
                 raise VolFMapsError(f"options.{name} must be an integer, got {value!r}")
@@ -696,7 +704,7 @@ ONE_TO_ONE_MIN_USED = 0.5
 
 def _refine_one_to_one(result: MatchResult, options: MatchOptions, report: Reporter) -> None:
     """Make the surface maps one-to-one and refine the map with them (:mod:`core.bijective`), in place."""
-    from .bijective import MAX_ASSIGNMENT_CELLS, bijective_refine, inverse_map
+    from .bijective import MAX_ASSIGNMENT_CELLS, bijective_refine, inverse_map, mesh_rings
 
     surfaces = [result.source_surface, result.target_surface]
     iterations = options.bijective_iterations
@@ -728,10 +736,14 @@ def _refine_one_to_one(result: MatchResult, options: MatchOptions, report: Repor
     feats = _landmark_features(list(result.lbo_bases), embeddings, options.landmarks, options.landmark_weight)
     feats = [f if f is None or e is None else e.interpolate(f) for f, e in zip(feats, embeddings)]
     weights = np.asarray(surface_mass(surfaces[1].vertices, surfaces[1].faces).diagonal())
+    neighbourhoods = None
+    if options.candidate_rings is not None and surfaces[0].n_vertices == surfaces[1].n_vertices:
+        neighbourhoods = tuple(mesh_rings(s.faces, s.n_vertices, options.candidate_rings) for s in surfaces)
     C, surface_map, changed = bijective_refine(result.C, phi[0], phi[1], weights, iterations,
                                                feats[0], feats[1], report, tolerance=0.005, unstable=(0.8, 0.5),
                                                child_process=options.child_processes,
-                                               candidates=options.assignment_candidates)
+                                               candidates=options.assignment_candidates,
+                                               neighbourhoods=neighbourhoods)
     seconds = round(time.perf_counter() - start, 4)
     d = result.diagnostics
     d["timings"]["one_to_one"] = seconds
@@ -751,7 +763,17 @@ def _refine_one_to_one(result: MatchResult, options: MatchOptions, report: Repor
         d["fmap_orthogonality"] = fmap_orthogonality(C[:k, :k])
         d["fmap_laplacian_commutativity"] = fmap_laplacian_commutativity(C[:k, :k], lbos[0].evals[:k],
                                                                          lbos[1].evals[:k])
-    d["one_to_one"] = {"iterations": len(changed), "changed": [round(c, 5) for c in changed], "seconds": seconds}
+    d["one_to_one"] = {"iterations": len(changed), "changed": [round(c, 5) for c in changed], "seconds": seconds,
+                       "candidates": _candidates_used(options, neighbourhoods is not None)}
+
+
+def _candidates_used(options: MatchOptions, rings: bool) -> str:
+    """How the one-to-one rounds after the dense first one chose their candidates, for the diagnostics."""
+    if options.assignment_candidates is None:
+        return "dense"
+    if rings:
+        return f"mesh rings ({options.candidate_rings})"
+    return f"spectral ({options.assignment_candidates} each way)"
 
 
 #: Spatial block size of :attr:`MatchOptions.full_coverage`'s assignment. Measured on FAUST_r, TOSCA dog and horse

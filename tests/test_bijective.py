@@ -17,6 +17,9 @@ from core.bijective import (
     bijective_refine,
     inverse_map,
     linear_assignment,
+    local_assignment,
+    local_candidate_graph,
+    mesh_rings,
     nearby_assignment,
     sparse_assignment,
     squared_distances,
@@ -400,3 +403,104 @@ def test_sparse_assignment_is_the_same_at_any_cost_scale(monkeypatch):
     monkeypatch.setattr(core.bijective, "linear_assignment", no_dense)
     for scale in (1e300, 1e6, 1e-200):
         np.testing.assert_array_equal(sparse_assignment(cost * scale, 3, backbone), reference)
+
+
+def test_mesh_rings_are_the_vertices_within_that_many_edges():
+    from scipy.sparse.csgraph import shortest_path
+
+    sphere = icosphere(2)  # 162 vertices
+    n = sphere.n_vertices
+    f = sphere.faces
+    edges = np.vstack([f[:, [0, 1]], f[:, [1, 2]], f[:, [2, 0]]])
+    graph = np.zeros((n, n))
+    graph[edges[:, 0], edges[:, 1]] = graph[edges[:, 1], edges[:, 0]] = 1
+    hops = shortest_path(graph, unweighted=True)
+    for rings in (1, 2, 3):
+        reach = mesh_rings(f, n, rings).toarray()
+        np.testing.assert_array_equal(reach, hops <= rings)
+    assert mesh_rings(f, n, 1).sum(axis=1).min() == 6  # a valence-5 vertex and its five neighbours
+    with pytest.raises(VolFMapsError, match="ring"):
+        mesh_rings(f, n, 0)
+
+
+def test_local_candidates_hold_the_backbone_the_nearest_neighbours_and_the_preimages_rings(blob_pair):
+    """Each of the three sources of candidates is in the graph, the costs are the reduced squared distances, and
+    nothing else is."""
+    source, _ = blob_pair
+    n = source.n_vertices
+    rng = np.random.default_rng(21)
+    points = rng.normal(size=(n, 5))
+    queries = points + 0.3 * rng.normal(size=(n, 5))
+    backbone = rng.permutation(n)
+    rings = mesh_rings(source.faces, n, 1)
+    data, indptr, indices = local_candidate_graph(queries, points, backbone, rings, rings)
+    got = np.zeros((n, n), dtype=bool)
+    got[np.repeat(np.arange(n), np.diff(indptr)), indices] = True
+    near = rings.toarray()
+    nearest = np.argmin(cdist(queries, points, "sqeuclidean"), axis=1)
+    preimage = np.argsort(backbone)  # target i's candidates include j when backbone's preimage of j is near i
+    expected = near[backbone] | near[nearest] | near[:, preimage]
+    np.testing.assert_array_equal(got, expected)
+    cost = np.where(expected, cdist(queries, points, "sqeuclidean"), np.inf)
+    cost -= cost.min(axis=1, keepdims=True)
+    cost -= cost.min(axis=0, keepdims=True)
+    np.testing.assert_allclose(data, cost[expected], atol=1e-12)
+    assert data.min() == 0.0
+
+
+def test_local_assignment_finds_the_dense_optimum_when_the_rings_hold_every_pair(blob_pair):
+    source, _ = blob_pair
+    n = source.n_vertices
+    rng = np.random.default_rng(22)
+    points = rng.normal(size=(n, 4))
+    queries = points[rng.permutation(n)] + 0.2 * rng.normal(size=(n, 4))
+    everything = mesh_rings(source.faces, n, 30)
+    assert everything.nnz == n * n
+    p2p = local_assignment(queries, points, rng.permutation(n), everything, everything)
+    cost = cdist(queries, points, "sqeuclidean")
+    rows, cols = linear_sum_assignment(cost)
+    assert np.array_equal(np.sort(p2p), np.arange(n))
+    assert cost[np.arange(n), p2p].sum() == pytest.approx(cost[rows, cols].sum(), rel=1e-12)
+
+
+def test_local_assignment_without_lapx_is_the_dense_assignment(blob_pair, monkeypatch):
+    source, _ = blob_pair
+    n = source.n_vertices
+    rng = np.random.default_rng(23)
+    points, queries = rng.normal(size=(n, 3)), rng.normal(size=(n, 3))
+    rings = mesh_rings(source.faces, n, 1)
+    monkeypatch.setattr(core.bijective, "_lapmod", None)
+    p2p = local_assignment(queries, points, rng.permutation(n), rings, rings)
+    cost = cdist(queries, points, "sqeuclidean")
+    rows, cols = linear_sum_assignment(cost)
+    assert cost[np.arange(n), p2p].sum() == pytest.approx(cost[rows, cols].sum(), rel=1e-12)
+    with pytest.raises(VolFMapsError, match="permutation"):
+        local_assignment(queries, points, np.zeros(n, dtype=np.int64), rings, rings)
+    with pytest.raises(VolFMapsError, match="non-finite"):
+        local_assignment(np.full((n, 3), np.nan), points, np.arange(n), rings, rings)
+
+
+def test_ring_rounds_match_the_spectral_candidates_on_a_known_deformation(blob_pair):
+    """From a perturbed ground-truth map: rounds on two mesh rings end as accurate as the spectral candidates and
+    the dense rounds (within 15%), one-to-one."""
+    source, target = blob_pair
+    b1, b2 = eigen_basis(source, 31), eigen_basis(target, 31)
+    phi1, phi2 = b1.functions[:, :30], b2.functions[:, :30]
+    C_true = pointmap_to_fmap(np.arange(target.n_vertices), phi1, phi2, b2.mass)
+    rng = np.random.default_rng(2)
+    C0 = C_true + 0.08 * rng.normal(size=C_true.shape) * np.abs(C_true).max()
+    weights = np.asarray(surface_mass(target.vertices, target.faces).diagonal())
+    n = source.n_vertices
+    rings = (mesh_rings(source.faces, n, 2), mesh_rings(target.faces, n, 2))
+
+    def error(p2p):
+        return float(np.linalg.norm(source.vertices[p2p] - source.vertices, axis=1).mean())
+
+    nn = fmap_to_pointmap(C0, phi1, phi2)
+    _, dense, _ = bijective_refine(C0, phi1, phi2, weights, 4)
+    _, spectral, _ = bijective_refine(C0, phi1, phi2, weights, 4, candidates=10)
+    _, local, changed = bijective_refine(C0, phi1, phi2, weights, 4, candidates=10, neighbourhoods=rings)
+    assert len(np.unique(local)) == n and len(changed) == 4
+    assert error(local) < 0.8 * error(nn)
+    assert error(local) == pytest.approx(error(dense), rel=0.15)
+    assert error(local) == pytest.approx(error(spectral), rel=0.15)

@@ -38,7 +38,8 @@ _FIELDS = ["correspondence", "basis", "space", "n_eigen", "k_init", "k_final", "
            "fast_samples", "n_descriptors", "descriptor_subsample", "orientation_weight", "icp_iterations",
            "preset", "edge_length_fac", "mass", "orthoprods_k", "transfer_volume", "placement", "untangle",
            "retry_mirrored", "landmarks", "working_vertices", "multi_start", "landmark_weight", "full_coverage",
-           "bijective_iterations", "assignment_candidates"]
+           "bijective_iterations", "assignment_candidates",
+           "candidate_rings"]
 
 
 @settings(max_examples=300, deadline=None)
