@@ -173,6 +173,8 @@ class MatchOptions:
         :data:`core.bijective.ASSIGNMENT_CANDIDATES`, 50). None: dense assignments, every pair a candidate (the
         exact optimum of each round). FAUST 089 -> 090 automatic, six rounds: 0.00825 m in 21 s against the dense
         rounds' 0.00851 m in 29 s; on easy pairs, where a dense round takes under 1 s, a sparse one is slower.
+        With :attr:`candidate_rings` set (the default) the candidates come from mesh rings and only None (dense)
+        or not matters here.
     candidate_rings : int or None
         Where the candidates of those rounds come from. An integer (default 2): each target vertex's candidate
         sources are the source vertices within this many edges of its previous partner and of its nearest
