@@ -20,7 +20,7 @@ import numpy as np
 import scipy.sparse as sp
 from scipy.spatial import cKDTree
 
-from .errors import MeshError, TetrahedralizationError
+from .errors import MeshError, TetrahedralizationError, VolFMapsError
 from .mesh import TetMesh, TriMesh
 from .progress import CancelFlag, ProgressCallback, Reporter
 
@@ -28,6 +28,7 @@ __all__ = [
     "PRESETS",
     "SurfaceEmbedding",
     "tetrahedralize",
+    "simplified_input",
     "embed_surface",
     "closest_points_on_triangles",
     "SurfaceLocator",
@@ -75,6 +76,56 @@ def check_edge_length_fac(value) -> None:
 
 #: Seconds between two looks at a running fTetWild child (progress, cancel).
 _WORKER = os.path.join(os.path.dirname(os.path.abspath(__file__)), "_ftetwild_worker.py")
+
+
+#: The input surface is decimated before fTetWild until its mean edge is about this share of the target tet
+#: edge (:func:`simplified_input`). fTetWild's time grows with the input's faces, not only with the tets it makes:
+#: FAUST tr_reg_089 and 090 (6,890 vertices each, balanced, one thread) took 7.8-9.0 s of CPU, decimated
+#: 5.3-5.8 s, for about as many tets and the same distances of the original vertices from the tet boundary
+#: (``docs/tetrahedralization.md``).
+INPUT_EDGE_SHARE = 0.4
+
+
+def simplified_input(surface: TriMesh, edge_length: float, tolerance: float) -> TriMesh:
+    """``surface`` decimated for fTetWild (quadric error, :func:`core.proxy.decimate`) to a mean edge of about
+    :data:`INPUT_EDGE_SHARE` x ``edge_length``, if every input vertex stays within ``tolerance`` of it.
+
+    Otherwise decimations 1.4 and 2 times as fine are tried, then ``surface`` itself is returned; also when the
+    decimation would remove under a fifth of the vertices, or when fast-simplification is missing or fails. With
+    ``tolerance`` fTetWild's envelope, the tet boundary stays within two envelopes of the input.
+
+    Parameters
+    ----------
+    surface : TriMesh
+        Without degenerate faces.
+    edge_length : float
+        fTetWild's target tet edge length, in the surface's units.
+    tolerance : float
+        Largest distance of an input vertex from the decimated surface, in the surface's units.
+
+    Returns
+    -------
+    TriMesh
+    """
+    from .proxy import _simplifier, decimate
+
+    area = float(surface.area)
+    edge = INPUT_EDGE_SHARE * float(edge_length)
+    if not (np.isfinite(area) and area > 0.0 and edge > 0.0) or _simplifier() is None:
+        return surface
+    # a mesh of equilateral triangles of edge e has about area / (0.866 e^2) vertices
+    target = int(area / (0.866 * edge * edge))
+    for vertices in (target, int(1.4 * target), 2 * target):
+        if vertices >= 0.8 * surface.n_vertices or vertices < 200:
+            break
+        try:
+            proxy, _ = decimate(surface, vertices)
+        except VolFMapsError:
+            break
+        if 0 < proxy.n_vertices < surface.n_vertices \
+                and locate_on_surface(surface.vertices, proxy)[2].max() <= tolerance:
+            return proxy
+    return surface
 
 
 def _time_limit(n_faces: int) -> float:
@@ -404,6 +455,7 @@ def tetrahedralize(
     progress: ProgressCallback | None = None,
     cancel: CancelFlag = None,
     low_priority: bool = False,
+    simplify_input: bool = True,
     **ftetwild_options,
 ) -> tuple[TetMesh, SurfaceEmbedding]:
     """Tetrahedralise the interior of a (possibly messy) surface with fTetWild.
@@ -425,6 +477,11 @@ def tetrahedralize(
         Windows), so that this process's own work goes first. :func:`core.match` does so while it
         computes the surface correspondence meanwhile: FAUST 089 -> 090 on 2 cores, 61.6-66.0 s -> 49.5-53.7 s,
         the same map. The tet mesh does not depend on it.
+    simplify_input : bool
+        Decimate the surface fTetWild sees to edges of about :data:`INPUT_EDGE_SHARE` x the target tet edge when
+        it is much finer and every input vertex stays within fTetWild's envelope of the decimated copy
+        (:func:`simplified_input`; default True): about a third of fTetWild's time on FAUST, with the same tets.
+        The embedding is always of the input surface's own vertices.
     **ftetwild_options
         Override any fTetWild option: ``edge_length_fac``, ``edge_length_abs``, ``epsilon``,
         ``stop_energy``, ``num_opt_iter``, ``coarsen``, ``optimize``, ``simplify``,
@@ -466,10 +523,15 @@ def tetrahedralize(
     # fTetWild sees the surface centred and scaled to a unit diagonal (a 1e-12-sized input crashed it)
     lo, hi = clean.vertices.min(axis=0), clean.vertices.max(axis=0)
     centre, size = 0.5 * (lo + hi), float(np.linalg.norm(hi - lo))
+    edge_length = float(options["edge_length_abs"]) if "edge_length_abs" in options \
+        else float(options["edge_length_fac"]) * size
     if "edge_length_abs" in options:
         options["edge_length_abs"] = float(options["edge_length_abs"]) / size
-    report(0.05, "fTetWild: tetrahedralising (in a child process; cancel ends it)")
     start = time.perf_counter()
+    if simplify_input:
+        report(0.02, "simplifying the surface for fTetWild")
+        clean = simplified_input(clean, edge_length, float(options["epsilon"]) * size)
+    report(0.05, "fTetWild: tetrahedralising (in a child process; cancel ends it)")
     V, T = _run_ftetwild((clean.vertices - centre) / size, clean.faces, options, report,
                          LOW_PRIORITY_NICENESS if low_priority else 0)
     V = V * size + centre

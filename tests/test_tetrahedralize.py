@@ -179,3 +179,34 @@ def test_tiny_and_huge_surfaces_are_normalised_before_ftetwild():
         radius = np.linalg.norm(tets.vertices, axis=1).max()
         assert 0.9 * scale < radius < 1.1 * scale
         assert emb.distance.max() < 0.05 * scale
+
+
+def test_a_fine_surface_is_simplified_for_ftetwild_to_about_the_tet_edge():
+    """A 2,562-vertex sphere meshed at edge 0.5: fTetWild gets a decimated copy whose mean edge is near 0.2, the
+    tets fill the sphere as well as from the full surface, the embedding is of the input's own vertices, and the
+    tet boundary lies at most one envelope further from them."""
+    from core.tetrahedralize import INPUT_EDGE_SHARE, simplified_input
+
+    fine = icosphere(4)
+    coarse = simplified_input(fine, 0.5, 0.01)
+    edges = np.linalg.norm(coarse.vertices[coarse.faces] - coarse.vertices[np.roll(coarse.faces, 1, axis=1)], axis=2)
+    assert coarse.n_vertices < 0.4 * fine.n_vertices
+    assert edges.mean() == pytest.approx(INPUT_EDGE_SHARE * 0.5, rel=0.3)
+    assert simplified_input(fine, 0.005, 0.01) is fine  # already finer than asked: kept
+    assert simplified_input(fine, 0.5, 1e-5) is fine  # no decimation keeps every vertex within 1e-5
+    diagonal = float(np.linalg.norm(np.ptp(fine.vertices, axis=0)))
+    tets, emb = tetrahedralize(fine, "draft", edge_length_abs=0.5)
+    full, full_emb = tetrahedralize(fine, "draft", edge_length_abs=0.5, simplify_input=False)
+    assert (tets.signed_volumes > 0).all() and len(emb.face) == fine.n_vertices
+    assert tets.volume == pytest.approx(full.volume, rel=0.01)
+    envelope = PRESETS["draft"]["epsilon"] * diagonal
+    assert emb.distance.max() <= full_emb.distance.max() + envelope
+
+
+def test_without_fast_simplification_the_surface_goes_to_ftetwild_as_it_is(monkeypatch):
+    import core.proxy
+    from core.tetrahedralize import simplified_input
+
+    fine = icosphere(4)
+    monkeypatch.setattr(core.proxy, "_simplifier", lambda: None)
+    assert simplified_input(fine, 0.5, 0.01) is fine
