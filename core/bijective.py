@@ -25,10 +25,10 @@ finds the same optimum as SciPy's in 4.0-4.5 s against 5.4-7.2 s at 6,890 vertic
 ``lapjvs`` 39 s, ``lapjvx`` 93 s); :func:`linear_assignment` uses it when installed and SciPy otherwise.
 lapx's sparse ``lapmod`` had returned maps twice as wrong on plain nearest-neighbour candidates, whose graph
 lacked a one-to-one map; with the previous round's map added to the candidates (:func:`sparse_assignment`) one
-always exists. The refinement's default: a dense first round (:data:`DENSE_FIRST_ROUNDS`: it repairs what is
-far off), then rounds among mesh neighbours of the previous map and of the nearest neighbours
-(:func:`local_assignment`, about 0.8 s a round at 6,890 vertices against 4.5 s a dense one and 2.3 s on the 50
-spectrally nearest candidates each way, :data:`ASSIGNMENT_CANDIDATES`; on FAUST the same 0.00773 m). The costs are
+always exists. :func:`core.match`'s refinement: a dense first round (:data:`DENSE_FIRST_ROUNDS`: it repairs what
+is far off), then rounds on the 50 spectrally nearest candidates each way (:data:`ASSIGNMENT_CANDIDATES`, about 2.3 s
+a round at 6,890 vertices against 4.5 s dense) or, from 5,000 vertices, among mesh neighbours of the previous map
+and of the nearest neighbours (:func:`local_assignment`, about 0.8 s a round; on FAUST the same 0.00773 m). The costs are
 an ``n2 x n1`` float64 array either way, so the refinement runs only up to :data:`MAX_ASSIGNMENT_CELLS`
 (larger inputs are matched on proxies by default, :mod:`core.proxy`).
 """

@@ -176,12 +176,14 @@ class MatchOptions:
         With :attr:`candidate_rings` set (the default) the candidates come from mesh rings and only None (dense)
         or not matters here.
     candidate_rings : int or None
-        Where the candidates of those rounds come from. An integer (default 2): each target vertex's candidate
+        Where the candidates of those rounds come from, on surfaces of at least
+        :data:`RING_CANDIDATES_MIN_VERTICES` (5,000) vertices. An integer (default 2): each target vertex's candidate
         sources are the source vertices within this many edges of its previous partner and of its nearest
         neighbour in the embedding, and the previous partners of the target vertices within as many edges of it
         (:func:`core.bijective.local_assignment`); no dense costs are computed. None: the spectrally nearest
-        :attr:`assignment_candidates` each way (:func:`core.bijective.sparse_assignment`). FAUST 089 -> 090
-        automatic: the same 0.00773 m, five rounds in 4.1 s against 12.6 s (``docs/matching.md``).
+        :attr:`assignment_candidates` each way (:func:`core.bijective.sparse_assignment`), as on smaller
+        surfaces. FAUST 089 -> 090 automatic: the same 0.00773 m, the six rounds in 9.9 s against 18.4 s
+        (``docs/matching.md``).
     full_coverage : bool
         Make the surface map cover the source when the two surfaces do not share one mesh (default False):
         each source vertex is placed on the target by the precise map (:meth:`MatchResult.source_surface_points`),
@@ -739,7 +741,8 @@ def _refine_one_to_one(result: MatchResult, options: MatchOptions, report: Repor
     feats = [f if f is None or e is None else e.interpolate(f) for f, e in zip(feats, embeddings)]
     weights = np.asarray(surface_mass(surfaces[1].vertices, surfaces[1].faces).diagonal())
     neighbourhoods = None
-    if options.candidate_rings is not None and surfaces[0].n_vertices == surfaces[1].n_vertices:
+    if options.candidate_rings is not None and surfaces[0].n_vertices == surfaces[1].n_vertices \
+            and surfaces[0].n_vertices >= RING_CANDIDATES_MIN_VERTICES:
         neighbourhoods = tuple(mesh_rings(s.faces, s.n_vertices, options.candidate_rings) for s in surfaces)
     C, surface_map, changed = bijective_refine(result.C, phi[0], phi[1], weights, iterations,
                                                feats[0], feats[1], report, tolerance=0.005, unstable=(0.8, 0.5),
@@ -776,6 +779,14 @@ def _candidates_used(options: MatchOptions, rings: bool) -> str:
     if rings:
         return f"mesh rings ({options.candidate_rings})"
     return f"spectral ({options.assignment_candidates} each way)"
+
+
+#: Fewest vertices for :attr:`MatchOptions.candidate_rings` to apply; smaller surfaces use the spectral candidates.
+#: There the rounds cost a few seconds either way (3,000 vertices: 4.8 s spectral, 3.7 s rings), and the spectral
+#: candidates ended closer to the truth on every small pair measured (four 3,000-vertex creature pairs, the cactus
+#: 0.0195 against 0.0227, three FAUST tet pairs' 2,300-vertex boundaries); at FAUST's 6,890 the rings gave the same
+#: or a better map in half the time (``docs/matching.md``).
+RING_CANDIDATES_MIN_VERTICES = 5000
 
 
 #: Spatial block size of :attr:`MatchOptions.full_coverage`'s assignment. Measured on FAUST_r, TOSCA dog and horse

@@ -175,6 +175,24 @@ def test_bijective_refinement_beats_nearest_neighbours_on_a_known_deformation(bl
     assert error(p2p_s) < 0.8 * error(nn) and error(p2p_s) == pytest.approx(error(p2p), rel=0.15)
 
 
+def test_large_surfaces_take_the_rounds_candidates_from_mesh_rings(blob_pair, monkeypatch):
+    source, target = blob_pair
+    lm = np.array([[0, 0], [100, 100], [300, 300], [500, 500], [640, 640]])
+    opts = dict(correspondence="landmarks", landmarks=lm, transfer_volume=False, n_eigen=60, k_final=40,
+                bijective_iterations=3)
+    monkeypatch.setattr(core.pipeline, "RING_CANDIDATES_MIN_VERTICES", 600)
+    rings = match(source, target, MatchOptions(**opts))
+    spectral = match(source, target, MatchOptions(candidate_rings=None, **opts))
+    assert rings.diagnostics["one_to_one"]["candidates"] == "mesh rings (2)"
+    assert spectral.diagnostics["one_to_one"]["candidates"] == "spectral (50 each way)"
+    assert len(np.unique(rings.surface_map)) == target.n_vertices
+
+    def error(r):
+        return float(np.linalg.norm(source.vertices[r.surface_map] - source.vertices, axis=1).mean())
+
+    assert error(rings) == pytest.approx(error(spectral), rel=0.15)
+
+
 def test_match_defaults_refine_one_to_one_and_paper_does_not(blob_pair):
     source, target = blob_pair
     assert MatchOptions().bijective_iterations is None and MatchOptions.paper().bijective_iterations == 0
@@ -184,6 +202,7 @@ def test_match_defaults_refine_one_to_one_and_paper_does_not(blob_pair):
     refined = match(source, target, MatchOptions(bijective_iterations=3, **opts))
     d = refined.diagnostics["one_to_one"]
     assert 1 <= d["iterations"] <= 3 and plain.diagnostics["one_to_one"]["iterations"] == 0
+    assert d["candidates"] == "spectral (50 each way)"  # 642 vertices: below RING_CANDIDATES_MIN_VERTICES
     assert len(np.unique(refined.surface_map)) == target.n_vertices
     truth = np.arange(target.n_vertices)
 
