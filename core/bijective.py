@@ -28,8 +28,8 @@ lacked a one-to-one map; with the previous round's map added to the candidates (
 always exists. :func:`core.match`'s refinement: a dense first round (:data:`DENSE_FIRST_ROUNDS`: it repairs what
 is far off), then rounds on the 50 spectrally nearest candidates each way (:data:`ASSIGNMENT_CANDIDATES`, about 2.3 s
 a round at 6,890 vertices against 4.5 s dense) or, from 5,000 vertices, among mesh neighbours of the previous map
-and of the nearest neighbours (:func:`local_assignment`, about 0.8 s a round; on FAUST the same 0.00773 m). The costs are
-an ``n2 x n1`` float64 array either way, so the refinement runs only up to :data:`MAX_ASSIGNMENT_CELLS`
+and of the nearest neighbours (:func:`local_assignment`, about 0.8 s a round; on FAUST the same 0.00773 m). The
+dense round's costs are an ``n2 x n1`` float64 array, so the refinement runs only up to :data:`MAX_ASSIGNMENT_CELLS`
 (larger inputs are matched on proxies by default, :mod:`core.proxy`).
 """
 
