@@ -173,8 +173,8 @@ class MatchOptions:
         :data:`core.bijective.ASSIGNMENT_CANDIDATES`, 50). None: dense assignments, every pair a candidate (the
         exact optimum of each round). FAUST 089 -> 090 automatic, six rounds: 0.00825 m in 21 s against the dense
         rounds' 0.00851 m in 29 s; on easy pairs, where a dense round takes under 1 s, a sparse one is slower.
-        With :attr:`candidate_rings` set (the default) the candidates come from mesh rings and only None (dense)
-        or not matters here.
+        From :data:`RING_CANDIDATES_MIN_VERTICES` vertices, with :attr:`candidate_rings` set (the default), the
+        candidates come from mesh rings, and only None (dense) or a number matters here.
     candidate_rings : int or None
         Where the candidates of those rounds come from, on surfaces of at least
         :data:`RING_CANDIDATES_MIN_VERTICES` (5,000) vertices. An integer (default 2): each target vertex's candidate
@@ -741,8 +741,8 @@ def _refine_one_to_one(result: MatchResult, options: MatchOptions, report: Repor
     feats = [f if f is None or e is None else e.interpolate(f) for f, e in zip(feats, embeddings)]
     weights = np.asarray(surface_mass(surfaces[1].vertices, surfaces[1].faces).diagonal())
     neighbourhoods = None
-    if options.candidate_rings is not None and surfaces[0].n_vertices == surfaces[1].n_vertices \
-            and surfaces[0].n_vertices >= RING_CANDIDATES_MIN_VERTICES:
+    if options.candidate_rings is not None and options.assignment_candidates is not None \
+            and surfaces[0].n_vertices == surfaces[1].n_vertices >= RING_CANDIDATES_MIN_VERTICES:
         neighbourhoods = tuple(mesh_rings(s.faces, s.n_vertices, options.candidate_rings) for s in surfaces)
     C, surface_map, changed = bijective_refine(result.C, phi[0], phi[1], weights, iterations,
                                                feats[0], feats[1], report, tolerance=0.005, unstable=(0.8, 0.5),

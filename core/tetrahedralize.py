@@ -20,7 +20,7 @@ import numpy as np
 import scipy.sparse as sp
 from scipy.spatial import cKDTree
 
-from .errors import MeshError, TetrahedralizationError, VolFMapsError
+from .errors import MeshError, TetrahedralizationError
 from .mesh import TetMesh, TriMesh
 from .progress import CancelFlag, ProgressCallback, Reporter
 
@@ -120,10 +120,11 @@ def simplified_input(surface: TriMesh, edge_length: float, tolerance: float) -> 
             break
         try:
             proxy, _ = decimate(surface, vertices)
-        except VolFMapsError:
+            close = 0 < proxy.n_vertices < surface.n_vertices \
+                and locate_on_surface(surface.vertices, proxy)[2].max() <= tolerance
+        except Exception:  # noqa: BLE001 - a speed-up only: whatever fails, fTetWild gets the input as it is
             break
-        if 0 < proxy.n_vertices < surface.n_vertices \
-                and locate_on_surface(surface.vertices, proxy)[2].max() <= tolerance:
+        if close:
             return proxy
     return surface
 

@@ -203,10 +203,17 @@ def test_a_fine_surface_is_simplified_for_ftetwild_to_about_the_tet_edge():
     assert emb.distance.max() <= full_emb.distance.max() + envelope
 
 
-def test_without_fast_simplification_the_surface_goes_to_ftetwild_as_it_is(monkeypatch):
+def test_without_fast_simplification_or_when_it_fails_the_surface_goes_to_ftetwild_as_it_is(monkeypatch):
     import core.proxy
     from core.tetrahedralize import simplified_input
 
     fine = icosphere(4)
     monkeypatch.setattr(core.proxy, "_simplifier", lambda: None)
+    assert simplified_input(fine, 0.5, 0.01) is fine
+    monkeypatch.undo()
+
+    def broken(*args, **kwargs):
+        raise RuntimeError("a simplifier failure")
+
+    monkeypatch.setattr(core.proxy, "decimate", broken)
     assert simplified_input(fine, 0.5, 0.01) is fine
