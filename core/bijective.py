@@ -41,6 +41,7 @@ from scipy.optimize import linear_sum_assignment
 from scipy.spatial.distance import cdist
 
 from .errors import VolFMapsError
+from .mesh import TriMesh
 from .pointmap import nearest_neighbors, spectral_embeddings
 from .progress import CancelFlag, ProgressCallback, Reporter
 
@@ -372,13 +373,13 @@ def _solve_sparse(n: int, data: np.ndarray, indptr: np.ndarray, indices: np.ndar
     return None
 
 
-def mesh_rings(faces: np.ndarray, n_vertices: int, rings: int) -> sp.csr_matrix:
-    """Which vertices lie within ``rings`` edges of each other: a boolean ``(n, n)`` CSR matrix, diagonal included.
+def mesh_rings(surface: TriMesh, rings: int) -> sp.csr_matrix:
+    """Which vertices of ``surface`` lie within ``rings`` edges of each other: a boolean ``(n, n)`` CSR matrix,
+    diagonal included.
 
     Parameters
     ----------
-    faces : (m, 3) int ndarray
-    n_vertices : int
+    surface : TriMesh
     rings : int
         At least 1.
 
@@ -386,12 +387,11 @@ def mesh_rings(faces: np.ndarray, n_vertices: int, rings: int) -> sp.csr_matrix:
     -------
     (n_vertices, n_vertices) bool csr_matrix
     """
-    faces = np.asarray(faces, dtype=np.int64).reshape(-1, 3)
     if int(rings) < 1:
         raise VolFMapsError(f"mesh_rings needs at least 1 ring, got {rings!r}")
-    i, j = faces[:, [0, 1, 2, 1, 2, 0]].ravel(), faces[:, [1, 2, 0, 0, 1, 2]].ravel()
-    step = (sp.csr_matrix((np.ones(len(i), dtype=bool), (i, j)), shape=(n_vertices, n_vertices))
-            + sp.identity(n_vertices, dtype=bool, format="csr")).tocsr()
+    n, edges = surface.n_vertices, surface.edges()
+    step = (sp.csr_matrix((np.ones(2 * len(edges), dtype=bool), (edges.ravel(), edges[:, ::-1].ravel())),
+                          shape=(n, n)) + sp.identity(n, dtype=bool, format="csr")).tocsr()
     reach = step
     for _ in range(int(rings) - 1):
         reach = (reach @ step).astype(bool)

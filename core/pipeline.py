@@ -743,7 +743,10 @@ def _refine_one_to_one(result: MatchResult, options: MatchOptions, report: Repor
     neighbourhoods = None
     if options.candidate_rings is not None and options.assignment_candidates is not None \
             and surfaces[0].n_vertices == surfaces[1].n_vertices >= RING_CANDIDATES_MIN_VERTICES:
-        neighbourhoods = tuple(mesh_rings(s.faces, s.n_vertices, options.candidate_rings) for s in surfaces)
+        source_rings = mesh_rings(surfaces[0], options.candidate_rings)
+        same_faces = np.array_equal(surfaces[0].faces, surfaces[1].faces)  # one mesh: the same rings
+        target_rings = source_rings if same_faces else mesh_rings(surfaces[1], options.candidate_rings)
+        neighbourhoods = (source_rings, target_rings)
     C, surface_map, changed = bijective_refine(result.C, phi[0], phi[1], weights, iterations,
                                                feats[0], feats[1], report, tolerance=0.005, unstable=(0.8, 0.5),
                                                child_process=options.child_processes,

@@ -435,11 +435,11 @@ def test_mesh_rings_are_the_vertices_within_that_many_edges():
     graph[edges[:, 0], edges[:, 1]] = graph[edges[:, 1], edges[:, 0]] = 1
     hops = shortest_path(graph, unweighted=True)
     for rings in (1, 2, 3):
-        reach = mesh_rings(f, n, rings).toarray()
+        reach = mesh_rings(sphere, rings).toarray()
         np.testing.assert_array_equal(reach, hops <= rings)
-    assert mesh_rings(f, n, 1).sum(axis=1).min() == 6  # a valence-5 vertex and its five neighbours
+    assert mesh_rings(sphere, 1).sum(axis=1).min() == 6  # a valence-5 vertex and its five neighbours
     with pytest.raises(VolFMapsError, match="ring"):
-        mesh_rings(f, n, 0)
+        mesh_rings(sphere, 0)
 
 
 def test_local_candidates_hold_the_backbone_the_nearest_neighbours_and_the_preimages_rings(blob_pair):
@@ -451,7 +451,7 @@ def test_local_candidates_hold_the_backbone_the_nearest_neighbours_and_the_preim
     points = rng.normal(size=(n, 5))
     queries = points + 0.3 * rng.normal(size=(n, 5))
     backbone = rng.permutation(n)
-    rings = mesh_rings(source.faces, n, 1)
+    rings = mesh_rings(source, 1)
     data, indptr, indices = local_candidate_graph(queries, points, backbone, rings, rings)
     got = np.zeros((n, n), dtype=bool)
     got[np.repeat(np.arange(n), np.diff(indptr)), indices] = True
@@ -473,7 +473,7 @@ def test_local_assignment_finds_the_dense_optimum_when_the_rings_hold_every_pair
     rng = np.random.default_rng(22)
     points = rng.normal(size=(n, 4))
     queries = points[rng.permutation(n)] + 0.2 * rng.normal(size=(n, 4))
-    everything = mesh_rings(source.faces, n, 30)
+    everything = mesh_rings(source, 30)
     assert everything.nnz == n * n
     p2p = local_assignment(queries, points, rng.permutation(n), everything, everything)
     cost = cdist(queries, points, "sqeuclidean")
@@ -487,7 +487,7 @@ def test_local_assignment_without_lapx_is_the_dense_assignment(blob_pair, monkey
     n = source.n_vertices
     rng = np.random.default_rng(23)
     points, queries = rng.normal(size=(n, 3)), rng.normal(size=(n, 3))
-    rings = mesh_rings(source.faces, n, 1)
+    rings = mesh_rings(source, 1)
     monkeypatch.setattr(core.bijective, "_lapmod", None)
     p2p = local_assignment(queries, points, rng.permutation(n), rings, rings)
     cost = cdist(queries, points, "sqeuclidean")
@@ -510,7 +510,7 @@ def test_ring_rounds_match_the_spectral_candidates_on_a_known_deformation(blob_p
     C0 = C_true + 0.08 * rng.normal(size=C_true.shape) * np.abs(C_true).max()
     weights = np.asarray(surface_mass(target.vertices, target.faces).diagonal())
     n = source.n_vertices
-    rings = (mesh_rings(source.faces, n, 2), mesh_rings(target.faces, n, 2))
+    rings = (mesh_rings(source, 2), mesh_rings(target, 2))
 
     def error(p2p):
         return float(np.linalg.norm(source.vertices[p2p] - source.vertices, axis=1).mean())
