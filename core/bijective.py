@@ -27,10 +27,12 @@ lapx's sparse ``lapmod`` had returned maps twice as wrong on plain nearest-neigh
 lacked a one-to-one map; with the previous round's map added to the candidates (:func:`sparse_assignment`) one
 always exists. :func:`core.match`'s refinement: a dense first round (:data:`DENSE_FIRST_ROUNDS`: it repairs what
 is far off), then rounds on the 50 spectrally nearest candidates each way (:data:`ASSIGNMENT_CANDIDATES`, about 2.3 s
-a round at 6,890 vertices against 4.5 s dense) or, from 5,000 vertices, among mesh neighbours of the previous map
-and of the nearest neighbours (:func:`local_assignment`, about 0.8 s a round; on FAUST the same 0.00773 m). The
-dense round's costs are an ``n2 x n1`` float64 array, so the refinement runs only up to :data:`MAX_ASSIGNMENT_CELLS`
-(larger inputs are matched on proxies by default, :mod:`core.proxy`).
+a round at 6,890 vertices against 4.5 s dense); from 5,000 vertices every round, the first included, among mesh
+neighbours of the previous map and of the nearest neighbours (:func:`local_assignment`, about 1 s a round), the
+first from :func:`nearest_permutation`. The dense round took 5-9.5 s on FAUST and 9-37 s on 6,000-vertex creatures;
+without it FAUST gives 0.0079 m against 0.0077 (``docs/matching.md``). The dense round's costs are an
+``n2 x n1`` float64 array, so the refinement runs only up to :data:`MAX_ASSIGNMENT_CELLS` (larger inputs are
+matched on proxies by default, :mod:`core.proxy`).
 """
 
 from __future__ import annotations
@@ -56,8 +58,8 @@ except ImportError:
 
 __all__ = ["MAX_ASSIGNMENT_CELLS", "ASSIGNMENT_CANDIDATES", "DENSE_FIRST_ROUNDS", "assignment_map",
            "bijective_refine", "candidate_graph", "inverse_map", "linear_assignment", "local_assignment",
-           "local_candidate_graph", "mesh_rings", "nearby_assignment", "sparse_assignment", "squared_distances",
-           "to_permutation"]
+           "local_candidate_graph", "mesh_rings", "nearby_assignment", "nearest_permutation", "sparse_assignment",
+           "squared_distances", "to_permutation"]
 
 #: Largest ``n_target * n_source`` the refinement assigns (costs of 8 bytes each: 1.3 GB at the limit;
 #: two 12,000-vertex shapes). The default working resolution (8,000) keeps below it.
@@ -81,7 +83,8 @@ _LAPMOD_COST_SCALE = 1e4
 #: Dense rounds before the sparse ones in :func:`bijective_refine`. Candidates near a wrong map cannot repair it:
 #: on a FAUST tet pair sharing one mesh whose initial map was partly wrong, six sparse rounds ended at 0.774
 #: geodesic error, a dense first round and five sparse ones at 0.061 (six dense: 0.060); the dense first round's
-#: global reassignment also helped FAUST's surfaces (0.00825 m against 0.00854 m all sparse).
+#: global reassignment also helped FAUST's surfaces (0.00825 m against 0.00854 m all sparse). Rounds on mesh rings
+#: (``neighbourhoods``) need none: their first starts from :func:`nearest_permutation`.
 DENSE_FIRST_ROUNDS = 1
 
 #: Candidate pairs whose costs :func:`local_candidate_graph` computes at a time (memory: 200 bytes per dimension).
@@ -270,6 +273,49 @@ def to_permutation(p2p: np.ndarray, n1: int) -> np.ndarray:
     used = np.zeros(n1, dtype=bool)
     used[p2p[first]] = True
     perm[perm < 0] = np.flatnonzero(~used)
+    return perm
+
+
+def nearest_permutation(queries: np.ndarray, points: np.ndarray, p2p: np.ndarray) -> np.ndarray:
+    """A permutation close to a point map in the embedding: the start of the first ring round.
+
+    Each source vertex keeps the preimage nearest to it in the embedding; the target vertices left without a
+    partner are paired with the source vertices left without a preimage by a linear assignment of their squared
+    embedding distances. Unlike :func:`to_permutation`, whose leftovers are paired in index order (partners
+    anywhere on the shape), every pair is near where the embedding puts it, so mesh rings around it hold good
+    candidates: on FAUST a first ring round from :func:`to_permutation` changed 68% and then 53% of the map and
+    the rounds gave up; from this one they reached 0.0079 m (``docs/matching.md``).
+
+    Parameters
+    ----------
+    queries : (n, d) float ndarray
+        The target vertices' embedding.
+    points : (n, d) float ndarray
+        The source vertices' embedding.
+    p2p : (n,) int ndarray
+        A point map, target to source (e.g. the nearest neighbours).
+
+    Returns
+    -------
+    (n,) int64 ndarray
+        A permutation of ``range(n)``, equal to ``p2p`` at each source vertex's nearest preimage.
+    """
+    p2p = np.asarray(p2p, dtype=np.int64)
+    n = len(points)
+    if len(queries) != n or p2p.shape != (n,) or (n and (p2p.min() < 0 or p2p.max() >= n)):
+        raise VolFMapsError(f"nearest_permutation needs as many target as source vertices and a map into the "
+                            f"{n} source vertices, got {len(queries)} targets and a map of shape {p2p.shape}")
+    distance = np.square(queries - points[p2p]).sum(axis=1)
+    order = np.lexsort((distance, p2p))  # by source vertex, nearest preimage first
+    nearest = order[np.r_[True, p2p[order][1:] != p2p[order][:-1]]] if n else order
+    perm = np.full(n, -1, dtype=np.int64)
+    perm[nearest] = p2p[nearest]
+    used = np.zeros(n, dtype=bool)
+    used[p2p[nearest]] = True
+    left, free = np.flatnonzero(perm < 0), np.flatnonzero(~used)
+    if len(left):
+        rows, cols = linear_assignment(squared_distances(queries[left], points[free]))
+        perm[left[rows]] = free[cols]
     return perm
 
 
@@ -560,8 +606,9 @@ def bijective_refine(
         among about this many candidate partners per vertex (:func:`sparse_assignment`; e.g.
         :data:`ASSIGNMENT_CANDIDATES`), the previous assignment among them. None: dense assignments.
     neighbourhoods : (source rings, target rings), optional
-        With ``candidates``: the rounds after the dense ones take their candidates from these mesh
-        neighbourhoods (:func:`mesh_rings`, :func:`local_assignment`) instead of the spectrally nearest ones.
+        With ``candidates``: every round takes its candidates from these mesh neighbourhoods (:func:`mesh_rings`,
+        :func:`local_assignment`) instead of the spectrally nearest ones, with no dense round; the first round's
+        backbone is :func:`nearest_permutation` of the nearest-neighbour map.
 
     Returns
     -------
@@ -579,13 +626,19 @@ def bijective_refine(
     k2, k1 = C_12.shape
     queries, points = spectral_embeddings(C_12, phi1, phi2, features1, features2)
     previous = nearest_neighbors(queries, points)
+    rings = neighbourhoods is not None
     C = np.array(C_12, dtype=np.float64)
     changed: list[float] = []
     for it in range(int(iterations)):
         report(it / int(iterations), f"one-to-one map {it + 1}/{iterations}")
         backbone = None
-        if candidates is not None and len(phi1) == len(phi2) and it >= DENSE_FIRST_ROUNDS:
-            backbone = previous if it > 0 else to_permutation(previous, len(phi1))  # DENSE_FIRST_ROUNDS = 0
+        if candidates is not None and len(phi1) == len(phi2) and (it >= DENSE_FIRST_ROUNDS or rings):
+            if it > 0:
+                backbone = previous
+            elif rings:
+                backbone = nearest_permutation(queries, points, previous)
+            else:  # DENSE_FIRST_ROUNDS = 0
+                backbone = to_permutation(previous, len(phi1))
         p2p = assignment_map(C, phi1, phi2, features1, features2, child_process, report, candidates, backbone,
                              neighbourhoods)
         changed.append(float(np.mean(p2p != previous)))

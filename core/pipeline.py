@@ -162,8 +162,8 @@ class MatchOptions:
         mesh (:func:`shared_mesh`: same vertices and faces, a fitted template, where a bijection is the truth),
         else 0; 0 in :meth:`paper`. Tet pairs sharing one mesh also get a one-to-one volume map.
         FAUST 089 -> 090: automatic 0.0136 -> 0.0085 m (from the 10 x 10 start; 0.0203 -> 0.0158 m from the
-        40 x 40 one), 5 landmarks 0.0164 -> 0.0085 m, coverage 87% -> 100%, about 0.8 s per sparse round at
-        6,890 vertices (:attr:`candidate_rings`; 4.5 s dense). Between differently meshed
+        40 x 40 one), 5 landmarks 0.0164 -> 0.0085 m, coverage 87% -> 100%, about 1 s per round at
+        6,890 vertices (:attr:`candidate_rings`; 4.5-9.5 s dense). Between differently meshed
         shapes a bijection is not the truth and it made maps worse (FAUST_r 0.0125 -> 0.0356, TOSCA dog on
         proxies 0.0245 -> 0.0501; ``docs/matching.md``).
     assignment_candidates : int or None
@@ -174,16 +174,20 @@ class MatchOptions:
         exact optimum of each round). FAUST 089 -> 090 automatic, six rounds: 0.00825 m in 21 s against the dense
         rounds' 0.00851 m in 29 s; on easy pairs, where a dense round takes under 1 s, a sparse one is slower.
         From :data:`RING_CANDIDATES_MIN_VERTICES` vertices, with :attr:`candidate_rings` set (the default), the
-        candidates come from mesh rings, and only None (dense) or a number matters here.
+        candidates of every round, the first included, come from mesh rings, and only None (dense) or a number
+        matters here.
     candidate_rings : int or None
-        Where the candidates of those rounds come from, on surfaces of at least
+        Where the candidates of the rounds come from, on surfaces of at least
         :data:`RING_CANDIDATES_MIN_VERTICES` (5,000) vertices. An integer (default 2): each target vertex's candidate
         sources are the source vertices within this many edges of its previous partner and of its nearest
         neighbour in the embedding, and the previous partners of the target vertices within as many edges of it
-        (:func:`core.bijective.local_assignment`); no dense costs are computed. None: the spectrally nearest
-        :attr:`assignment_candidates` each way (:func:`core.bijective.sparse_assignment`), as on smaller
-        surfaces. FAUST 089 -> 090 automatic: the same 0.00773 m, the six rounds in 9.9 s against 18.4 s
-        (``docs/matching.md``).
+        (:func:`core.bijective.local_assignment`); the first round's "previous partners" are
+        :func:`core.bijective.nearest_permutation` of ZoomOut's map, so no round is dense and no dense costs are
+        computed. None: a dense first round, then the spectrally nearest :attr:`assignment_candidates` each way
+        (:func:`core.bijective.sparse_assignment`), as on smaller surfaces. FAUST 089 -> 090 automatic: 0.0079 m
+        with the rounds in about 6 s, against 0.0077 m in 10.3 s with a dense first round and 18.4 s on spectral
+        candidates; 090 -> 089 0.0116 against 0.0121 m; 6,000-vertex creature pairs the same maps, with the rounds
+        in 1.5-3.9 s against 9-37 s (``docs/matching.md``).
     full_coverage : bool
         Make the surface map cover the source when the two surfaces do not share one mesh (default False):
         each source vertex is placed on the target by the precise map (:meth:`MatchResult.source_surface_points`),
@@ -772,11 +776,13 @@ def _refine_one_to_one(result: MatchResult, options: MatchOptions, report: Repor
         d["fmap_laplacian_commutativity"] = fmap_laplacian_commutativity(C[:k, :k], lbos[0].evals[:k],
                                                                          lbos[1].evals[:k])
     d["one_to_one"] = {"iterations": len(changed), "changed": [round(c, 5) for c in changed], "seconds": seconds,
-                       "candidates": _candidates_used(options, neighbourhoods is not None)}
+                       "candidates": _candidates_used(options, neighbourhoods is not None),
+                       "dense_first_round": neighbourhoods is None}
 
 
 def _candidates_used(options: MatchOptions, rings: bool) -> str:
-    """How the one-to-one rounds after the dense first one chose their candidates, for the diagnostics."""
+    """How the one-to-one rounds chose their candidates, for the diagnostics (the spectral ones after a dense first
+    round; the rings in every round)."""
     if options.assignment_candidates is None:
         return "dense"
     if rings:
@@ -784,11 +790,13 @@ def _candidates_used(options: MatchOptions, rings: bool) -> str:
     return f"spectral ({options.assignment_candidates} each way)"
 
 
-#: Fewest vertices for :attr:`MatchOptions.candidate_rings` to apply; smaller surfaces use the spectral candidates.
-#: There the rounds cost a few seconds either way (3,000 vertices: 4.8 s spectral, 3.7 s rings), and the spectral
-#: candidates ended closer to the truth on every small pair measured (four 3,000-vertex creature pairs, the cactus
-#: 0.0195 against 0.0227, three FAUST tet pairs' 2,300-vertex boundaries); at FAUST's 6,890 the rings gave the same
-#: or a better map in half the time (``docs/matching.md``).
+#: Fewest vertices for :attr:`MatchOptions.candidate_rings` to apply; smaller surfaces get a dense first round and
+#: then the spectral candidates. There the rounds cost a few seconds either way (3,000 vertices: 4.8 s spectral,
+#: 3.7 s rings), and the spectral candidates ended closer to the truth on every small pair measured (four
+#: 3,000-vertex creature pairs, the cactus 0.0195 against 0.0227, three FAUST tet pairs' 2,300-vertex boundaries);
+#: at FAUST's 6,890 the rings in every round gave a map as good (0.0079 against 0.0077 m one way, 0.0116 against
+#: 0.0121 the other) in a third of the time, and the dense first round took 9-37 s on 6,000-vertex creatures
+#: (``docs/matching.md``).
 RING_CANDIDATES_MIN_VERTICES = 5000
 
 

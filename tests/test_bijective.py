@@ -21,6 +21,7 @@ from core.bijective import (
     local_candidate_graph,
     mesh_rings,
     nearby_assignment,
+    nearest_permutation,
     sparse_assignment,
     squared_distances,
     to_permutation,
@@ -175,21 +176,68 @@ def test_bijective_refinement_beats_nearest_neighbours_on_a_known_deformation(bl
     assert error(p2p_s) < 0.8 * error(nn) and error(p2p_s) == pytest.approx(error(p2p), rel=0.15)
 
 
+def test_nearest_permutation_keeps_each_nearest_preimage_and_assigns_the_rest_optimally():
+    rng = np.random.default_rng(5)
+    n = 60
+    points = rng.normal(size=(n, 3))
+    queries = points[rng.permutation(n)] + 0.3 * rng.normal(size=(n, 3))
+    p2p = np.argmin(cdist(queries, points), axis=1)  # many-to-one
+    assert len(np.unique(p2p)) < n
+    perm = nearest_permutation(queries, points, p2p)
+    np.testing.assert_array_equal(np.sort(perm), np.arange(n))
+    d = cdist(queries, points, "sqeuclidean")
+    for j in np.unique(p2p):  # each source vertex keeps the preimage nearest to it
+        pre = np.flatnonzero(p2p == j)
+        assert perm[pre[np.argmin(d[pre, j])]] == j
+    left = np.flatnonzero(perm != p2p)  # the rest: the optimum among themselves and the free sources
+    free = np.setdiff1d(np.arange(n), p2p)
+    rows, cols = linear_sum_assignment(d[np.ix_(left, free)])
+    assert d[left, perm[left]].sum() == pytest.approx(d[left[rows], free[cols]].sum(), rel=1e-9)
+    np.testing.assert_array_equal(nearest_permutation(queries, points, perm), perm)  # a permutation stays
+    with pytest.raises(VolFMapsError, match="as many target"):
+        nearest_permutation(queries[:-1], points, p2p[:-1])
+    with pytest.raises(VolFMapsError, match="as many target"):
+        nearest_permutation(queries, points, np.full(n, n))
+
+
+def test_ring_rounds_need_no_dense_round(blob_pair, monkeypatch):
+    """With mesh rings every round is sparse: the dense assignment never runs, and the map is one-to-one."""
+    source, target = blob_pair
+    b1, b2 = eigen_basis(source, 31), eigen_basis(target, 31)
+    phi1, phi2 = b1.functions[:, :30], b2.functions[:, :30]
+    C0 = pointmap_to_fmap(np.arange(target.n_vertices), phi1, phi2, b2.mass)
+    C0 = C0 + 0.08 * np.random.default_rng(2).normal(size=C0.shape) * np.abs(C0).max()
+    weights = np.asarray(surface_mass(target.vertices, target.faces).diagonal())
+    rings = (mesh_rings(source, 2), mesh_rings(target, 2))
+
+    def no_dense(*args, **kwargs):
+        raise AssertionError("a dense assignment ran")
+
+    monkeypatch.setattr(core.bijective, "_assignment_arrays", no_dense)
+    _, p2p, changed = bijective_refine(C0, phi1, phi2, weights, 3, candidates=10, neighbourhoods=rings)
+    assert len(np.unique(p2p)) == source.n_vertices and len(changed) == 3
+    with pytest.raises(AssertionError, match="dense"):
+        bijective_refine(C0, phi1, phi2, weights, 3, candidates=10)  # spectral candidates: a dense first round
+
+
 def test_large_surfaces_take_the_rounds_candidates_from_mesh_rings(blob_pair, monkeypatch):
     source, target = blob_pair
     lm = np.array([[0, 0], [100, 100], [300, 300], [500, 500], [640, 640]])
-    opts = dict(correspondence="landmarks", landmarks=lm, transfer_volume=False, n_eigen=60, k_final=40,
-                bijective_iterations=3)
+    opts = dict(correspondence="landmarks", landmarks=lm, transfer_volume=False, n_eigen=60, k_final=40)
     monkeypatch.setattr(core.pipeline, "RING_CANDIDATES_MIN_VERTICES", 600)
-    rings = match(source, target, MatchOptions(**opts))
+    rings = match(source, target, MatchOptions(**opts))  # the default six rounds: after three the rings lag
+    zoomout = match(source, target, MatchOptions(bijective_iterations=0, **opts))
     spectral = match(source, target, MatchOptions(candidate_rings=None, **opts))
     assert rings.diagnostics["one_to_one"]["candidates"] == "mesh rings (2)"
     assert spectral.diagnostics["one_to_one"]["candidates"] == "spectral (50 each way)"
+    assert not rings.diagnostics["one_to_one"]["dense_first_round"]
+    assert spectral.diagnostics["one_to_one"]["dense_first_round"]
     assert len(np.unique(rings.surface_map)) == target.n_vertices
 
     def error(r):
         return float(np.linalg.norm(source.vertices[r.surface_map] - source.vertices, axis=1).mean())
 
+    assert error(rings) < 0.3 * error(zoomout)  # measured 0.0129 against 0.0596
     assert error(rings) == pytest.approx(error(spectral), rel=0.15)
 
 
