@@ -498,10 +498,11 @@ def local_assignment(queries: np.ndarray, points: np.ndarray, backbone: np.ndarr
     """A linear assignment among mesh neighbours of the previous map and of the nearest neighbours.
 
     Why: :func:`sparse_assignment` needs the dense ``n x n`` costs to find each vertex's spectrally nearest
-    candidates (about 2.3 s a round at 6,890 vertices). Once a dense round has put the map roughly in place,
-    the right partner lies near the previous one, or near where the embedding now points: two mesh rings of
-    both (:func:`local_candidate_graph`, about 27 candidates a vertex on FAUST) take about 0.8 s a round, and
-    five such rounds after the dense one reached the same FAUST map (0.00773 m) as the spectral candidates
+    candidates (about 2.3 s a round at 6,890 vertices). Once the map is roughly in place (after ZoomOut, from
+    :func:`nearest_permutation`, or after a round), the right partner lies near the previous one, or near where
+    the embedding now points: two mesh rings of both (:func:`local_candidate_graph`, about 27 candidates a vertex
+    on FAUST) take about 1 s a round. Five such rounds after a dense one reached the same FAUST map (0.00773 m)
+    as the spectral candidates; six from :func:`nearest_permutation`, with no dense round, 0.00794 m
     (``docs/matching.md``). Without lapx, or should LAPMOD fail, the dense assignment.
 
     Parameters

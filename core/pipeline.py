@@ -615,21 +615,32 @@ def match(
         result.diagnostics["timings"]["all_candidates"] = round(time.perf_counter() - start, 4)
         _refine_one_to_one(result, options, report.sub(0.75, 0.9))
         _cover_source(result, options, report, 0.9)
-        if volumes is not None:
-            report(0.9, "waiting for the tetrahedralisation")
-            volumes.collect_into(result)
+        if options.transfer_volume:
+            # the placement needs only the source's tets: it runs while the target's may still be meshed
+            if volumes is not None:
+                report(0.9, "waiting for the tetrahedralisation")
+                volumes.collect_into(result, 0)
+            start = time.perf_counter()
+            result.transferred_volume, result.extrapolated_volume, placed = _place_stage(
+                [result.source_tets, result.target_tets], [result.source_surface, result.target_surface],
+                result.source_surface_map, result.C, [result.source_basis, result.target_basis],
+                list(result.lbo_bases), result.C.shape[0], options, isinstance(source, TetMesh),
+                report.sub(0.9, 1.0))
+            result.diagnostics.update(placed)
+            result.diagnostics["timings"]["transfer_volume"] = round(time.perf_counter() - start, 4)
+            if volumes is not None:
+                report(0.99, "waiting for the target's tetrahedralisation")
+                volumes.collect_into(result, 1)
+            if result.volume_map is None:
+                start = time.perf_counter()
+                result.volume_map, how = _volume_map_stage(result.source_tets, result.target_tets,
+                                                           result.transferred_volume, options)
+                if how:
+                    result.diagnostics["volume_map"] = how
+                result.diagnostics["timings"]["volume_map"] = round(time.perf_counter() - start, 4)
     finally:
         if volumes is not None:
             volumes.stop()
-    if options.transfer_volume:
-        start = time.perf_counter()
-        result.transferred_volume, result.extrapolated_volume, result.volume_map, placed = _place_stage(
-            [result.source_tets, result.target_tets], [result.source_surface, result.target_surface],
-            result.source_surface_map, result.volume_map, result.C, [result.source_basis, result.target_basis],
-            list(result.lbo_bases), result.C.shape[0], options, isinstance(source, TetMesh), report.sub(0.9, 1.0))
-        result.diagnostics.update(placed)
-        seconds = round(time.perf_counter() - start, 4)
-        result.diagnostics["timings"]["transfer_volume"] = seconds
     result.diagnostics["total_seconds"] = round(time.perf_counter() - wall, 3)  # stages may overlap
     result.diagnostics["options"] = options.to_dict()
     report(1.0, "match done")
@@ -1140,14 +1151,14 @@ def _match_once(
     )
 
 
-def _place_stage(tets: list, surfaces: list, source_surface_map: np.ndarray, volume_map, C: np.ndarray, bases: list,
+def _place_stage(tets: list, surfaces: list, source_surface_map: np.ndarray, C: np.ndarray, bases: list,
                  lbos: list, k_final: int, options: MatchOptions, tet_inputs: bool, report: Reporter) -> tuple:
-    """The source's tets placed in the target (Alg. 1 or from the boundary), untangled; the volume map.
+    """The source's tets placed in the target (Alg. 1 or from the boundary), untangled. The boundary placement
+    reads only the source's tets (``tets[1]`` may still be None); Alg. 1 and the identity need both.
 
     Returns
     -------
     transferred, extrapolated : TetMesh or None
-    volume_map : (n_target_tet,) int ndarray
     diagnostics : dict
     """
     diagnostics: dict = {}
@@ -1180,18 +1191,30 @@ def _place_stage(tets: list, surfaces: list, source_surface_map: np.ndarray, vol
     diagnostics.update(placement=placement, flipped_tets=int((ratio <= 0).sum()),
                        flipped_fraction=float((ratio <= 0).mean()), volume_ratio_min=float(ratio.min()),
                        volume_ratio_max=float(ratio.max()), **placement_stats)
-    if volume_map is None:  # each target tet vertex -> the source tet vertex placed nearest to it
-        volume_map = volume_map_from_placement(tets[1], transferred)
-        rounds = options.bijective_iterations
-        if options.correspondence != "identity" and (options.full_coverage or
-                                                     (rounds is None and shared_mesh(tets[0], tets[1])) or
-                                                     (rounds or 0) > 0):
-            # one target vertex per placed source vertex, in spatial blocks (armadillo03: coverage 84% -> 99%)
-            from .bijective import nearby_assignment
+    return transferred, extrapolated, diagnostics
 
-            volume_map = nearby_assignment(tets[1].vertices, transferred.vertices)
-            diagnostics["volume_map"] = "one-to-one with the placed volume (core.bijective.nearby_assignment)"
-    return transferred, extrapolated, volume_map, diagnostics
+
+def _volume_map_stage(source_tets: TetMesh, target_tets: TetMesh, placed: TetMesh, options: MatchOptions) -> tuple:
+    """Each target tet vertex's source tet vertex, read off the placed volume (for surface correspondences, whose
+    ZoomOut gives no volume map): the nearest placed vertex, or one-to-one with the placed vertices when the
+    refinement makes maps one-to-one.
+
+    Returns
+    -------
+    volume_map : (n_target_tet,) int ndarray
+    how : str or None
+        What made it one-to-one, for the diagnostics.
+    """
+    rounds = options.bijective_iterations
+    if options.correspondence != "identity" and (options.full_coverage or
+                                                 (rounds is None and shared_mesh(source_tets, target_tets)) or
+                                                 (rounds or 0) > 0):
+        # one target vertex per placed source vertex, in spatial blocks (armadillo03: coverage 84% -> 99%)
+        from .bijective import nearby_assignment
+
+        return (nearby_assignment(target_tets.vertices, placed.vertices),
+                "one-to-one with the placed volume (core.bijective.nearby_assignment)")
+    return volume_map_from_placement(target_tets, placed), None
 
 
 def _landmark_features(lbos: list, embeddings: list, landmarks: np.ndarray | None, weight: float) -> list:
@@ -1205,50 +1228,60 @@ def _landmark_features(lbos: list, embeddings: list, landmarks: np.ndarray | Non
 
 
 class _BackgroundTetrahedralization:
-    """Both shapes tetrahedralised in a thread (each fTetWild in its own child process) while the caller
+    """Both shapes tetrahedralised in threads (each fTetWild in its own child process) while the caller
     computes the surface correspondence; :meth:`stop` ends the children when the caller fails or is
     cancelled. The children run at a lower CPU priority: the correspondence, which the rest waits for, goes
-    first, and fTetWild takes the cores it leaves idle (a dense one-to-one round's solver uses one)."""
+    first, and fTetWild takes the cores it leaves idle (a dense one-to-one round's solver uses one). Each
+    shape's tets are collected on their own, so the placement (source tets only) can start while the
+    target's are still being made."""
 
     def __init__(self, surfaces: list, options: MatchOptions, cancel: CancelFlag, cache) -> None:
         import threading
 
         self._stop = threading.Event()
-        self._hits: list = []
-        self._value = self._error = None
-        self._seconds = 0.0
+        self._hits: list = [[], []]
+        self._value: list = [None, None]
+        self._error: list = [None, None]
+        self._seconds = [0.0, 0.0]
+        threads = ftetwild_threads(2)
 
         def stopped() -> bool:
             return self._stop.is_set() or _is_cancelled(cancel)
 
-        def run() -> None:
+        def run(i: int) -> None:
             start = time.perf_counter()
             try:
-                self._value = _tetrahedralize_both(surfaces, options, Reporter(None, stopped), cache, self._hits,
-                                                   low_priority=True)
+                self._value[i] = _tetrahedralize_shape(surfaces[i], options, Reporter(None, stopped), cache,
+                                                       self._hits[i], threads, low_priority=True)
             except BaseException as exc:  # handed to the caller's thread by collect_into
-                self._error = exc
-            self._seconds = time.perf_counter() - start
+                self._error[i] = exc
+            self._seconds[i] = time.perf_counter() - start
 
-        self._thread = threading.Thread(target=run, name="volfmaps-tetrahedralize", daemon=True)
-        self._thread.start()
+        self._threads = [threading.Thread(target=run, args=(i,), name=f"volfmaps-tetrahedralize-{i}", daemon=True)
+                         for i in (0, 1)]
+        for thread in self._threads:
+            thread.start()
 
-    def collect_into(self, result: MatchResult) -> None:
-        """Wait for the tets and put them, their sizes, timing and cache hits into ``result``."""
-        self._thread.join()
-        if self._error is not None:
-            raise self._error
-        result.source_tets, result.target_tets = (t for t, _ in self._value)
+    def collect_into(self, result: MatchResult, which: int) -> None:
+        """Wait for the source's (``which=0``) or the target's (1) tets and put them, their sizes, the time
+        since the start (the later of the two once both are in) and cache hits into ``result``."""
+        self._threads[which].join()
+        if self._error[which] is not None:
+            raise self._error[which]
+        name = ("source", "target")[which]
+        mesh = self._value[which][0]
+        setattr(result, f"{name}_tets", mesh)
         sizes = result.diagnostics["sizes"]
-        for name, mesh in (("source", result.source_tets), ("target", result.target_tets)):
-            sizes[f"{name}_tet_vertices"], sizes[f"{name}_tets"] = mesh.n_vertices, mesh.n_tets
-        result.diagnostics["timings"]["tetrahedralize"] = round(self._seconds, 4)
-        result.diagnostics["timings"]["tetrahedralize_overlapped"] = True
-        result.diagnostics["cache_hits"] = self._hits + result.diagnostics["cache_hits"]
+        sizes[f"{name}_tet_vertices"], sizes[f"{name}_tets"] = mesh.n_vertices, mesh.n_tets
+        timings = result.diagnostics["timings"]
+        timings["tetrahedralize"] = round(max(timings.get("tetrahedralize", 0.0), self._seconds[which]), 4)
+        timings["tetrahedralize_overlapped"] = True
+        result.diagnostics["cache_hits"] = self._hits[which] + result.diagnostics["cache_hits"]
 
     def stop(self) -> None:
         self._stop.set()
-        self._thread.join()
+        for thread in self._threads:
+            thread.join()
 
 
 def _eigenbases(domains: list, n_eigen: int, options: MatchOptions, report: Reporter, cache, hits: list) -> list:
@@ -1282,22 +1315,27 @@ def ftetwild_threads(concurrent: int) -> int:
     return max(1, cores // max(1, int(concurrent)))
 
 
-def _tetrahedralize_both(surfaces: list, options: MatchOptions, report: Reporter, cache, hits: list,
-                         low_priority: bool = False) -> list:
+def _tetrahedralize_shape(surface: TriMesh, options: MatchOptions, report: Reporter, cache, hits: list, threads: int,
+                          low_priority: bool = False) -> tuple:
+    """One shape's tet mesh and embedding from fTetWild (in a child process with ``threads`` threads;
+    ``low_priority``: below the caller's, :func:`core.tetrahedralize.tetrahedralize`), through the cache."""
+    key = tetrahedralize_key(surface, options.preset, options.edge_length_fac)
+    return _cached(cache, key, hits, lambda: tetrahedralize(
+        surface, options.preset, progress=report, low_priority=low_priority,
+        edge_length_fac=options.edge_length_fac, num_threads=threads), report.check)
+
+
+def _tetrahedralize_both(surfaces: list, options: MatchOptions, report: Reporter, cache, hits: list) -> list:
     """Both shapes' tet meshes, at the same time: each fTetWild runs in a child process of its own with half the
-    cores (:func:`ftetwild_threads`; ``low_priority``: below the caller's,
-    :func:`core.tetrahedralize.tetrahedralize`)."""
+    cores (:func:`ftetwild_threads`)."""
     from concurrent.futures import ThreadPoolExecutor
 
     threads = ftetwild_threads(2)
 
     def one(i: int):
-        key = tetrahedralize_key(surfaces[i], options.preset, options.edge_length_fac)
         sub = Reporter(None if report.progress is None else lambda f, m: report(0.5 * f + 0.5 * i, m),
                        report.cancel)
-        return _cached(cache, key, hits, lambda: tetrahedralize(
-            surfaces[i], options.preset, progress=sub, low_priority=low_priority,
-            edge_length_fac=options.edge_length_fac, num_threads=threads), sub.check)
+        return _tetrahedralize_shape(surfaces[i], options, sub, cache, hits, threads)
 
     with ThreadPoolExecutor(max_workers=2) as pool:
         futures = [pool.submit(one, i) for i in (0, 1)]

@@ -79,6 +79,37 @@ def test_match_runs_its_background_ftetwild_at_low_priority(monkeypatch):
     assert seen[-1] == 0
 
 
+def test_the_placement_starts_while_the_targets_tets_are_still_made(monkeypatch):
+    """The placement needs only the source's tets: match() starts it before the target's fTetWild has finished
+    (here the target's waits until the placement has begun; waiting for both first would time out), and the
+    volume map is read off afterwards."""
+    from core import pipeline
+
+    placing = threading.Event()
+    waited, target_missing = [], []
+    tetrahedralize_shape, place_stage = pipeline._tetrahedralize_shape, pipeline._place_stage
+    sphere = icosphere(2)
+    ellipsoid = type(sphere)(sphere.vertices * [1.2, 1.0, 0.8], sphere.faces)
+
+    def target_waits(surface, *args, **kwargs):
+        out = tetrahedralize_shape(surface, *args, **kwargs)
+        if surface is ellipsoid:
+            waited.append(placing.wait(60))
+        return out
+
+    def recording(tets, *args, **kwargs):
+        target_missing.append(tets[1] is None)
+        placing.set()
+        return place_stage(tets, *args, **kwargs)
+
+    monkeypatch.setattr(pipeline, "_tetrahedralize_shape", target_waits)
+    monkeypatch.setattr(pipeline, "_place_stage", recording)
+    r = match(sphere, ellipsoid, MatchOptions(n_eigen=30, k_final=20, preset="draft"))
+    assert waited == [True] and target_missing == [True]
+    assert r.target_tets is not None and r.volume_map.shape == (r.target_tets.n_vertices,)
+    assert r.diagnostics["flipped_tets"] == 0 and r.diagnostics["sizes"]["target_tets"] == r.target_tets.n_tets
+
+
 @pytest.mark.skipif(not os.path.exists("/proc/self/stat"), reason="CPU time of a child is read from /proc (Linux)")
 def test_the_time_limit_counts_the_childs_own_work(tmp_path):
     """A child that computes is stopped once it has used the limit; one that waits (as a job starved by a busy
