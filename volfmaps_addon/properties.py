@@ -126,8 +126,8 @@ class VolFMapsSettings(bpy.types.PropertyGroup):
         name="One-to-one rounds", default=-1, min=-1, max=20,
         description="Rounds that make the map one-to-one (every vertex used once) and refine it. -1: automatic, "
                     "6 when both meshes share one mesh (same vertices and faces), else off. FAUST: "
-                    "automatic 0.020 -> 0.016 m, 5 landmarks 0.016 -> 0.009 m, 100% of the source used, about "
-                    "8 s per round at 7k vertices; between differently meshed shapes it made maps worse. 0: off",
+                    "automatic 0.017 -> 0.008 m, 100% of the source used, about 1 s per round at 7k vertices; "
+                    "between differently meshed shapes it made maps worse. 0: off",
     )
     full_coverage: BoolProperty(
         name="Cover the source", default=False,
