@@ -17,6 +17,7 @@ from dataclasses import dataclass, field, fields, replace
 
 import numpy as np
 import scipy.sparse as sp
+from scipy.spatial import cKDTree
 
 from .basis import Basis, cmh_from_lbo, eigen_basis, orthoprods_from_lbo
 from .descriptors import default_descriptors, wkm
@@ -127,11 +128,23 @@ class MatchOptions:
         Eigenfunctions Orthoprods multiplies (40).
     multi_start : bool
         Automatic matching with an automatic ``k_init``: refine initial maps of every size in
-        :data:`MULTI_START_SIZES` (10, 15, 20, 30) and keep the most self-consistent map: the smallest
+        :data:`MULTI_START_SIZES` (10, 15, 20, 30), and the spatial one (:attr:`spatial_start`), and keep the most
+        self-consistent map: the smallest
         product of its Laplacian commutativity and its cycle distance (:func:`core.metrics.cycle_distance`)
         (default True; False in :meth:`paper`). On FAUST, FAUST_r, TOSCA dog, TOSCA horse and cat -> lion this
         picks the most accurate candidate or one within 0.0003 of it (measured with the orientation term 0.01;
         cat -> lion: 0.197 with 20 and 40 only -> 0.0505; ``docs/matching.md``).
+    spatial_start : bool
+        With ``multi_start``: one more candidate, :data:`SPATIAL_START_SIZE` x the same, starts from where the
+        shapes lie (``initial_map="spatial"``), ranked with the others by the same rule (default True). Intrinsic
+        descriptors cannot tell a shape from its symmetric copies: a bar twisted and bent, matched automatically,
+        came out end to end (1.44 x cbrt(volume)); the spatial start, kept by the rule, gave 0.20 before the
+        one-to-one rounds. On shapes placed differently it scores poorly and is not kept (FAUST: 0.54 m, its
+        Laplacian commutativity 0.41 against 0.19; ``docs/matching.md``).
+    initial_map : {"descriptors", "spatial"}
+        How the initial map is estimated: from the descriptor and commutativity energies (default, the paper's),
+        or, ``"spatial"``, from the nearest neighbours in space of the two shapes centred and scaled to the same
+        RMS radius (no rotation: the shapes are taken as placed alike, as in a scene).
     transfer_volume : bool
         Also place the source tet mesh in the target.
     placement : {"auto", "boundary", "alg1"}
@@ -235,6 +248,8 @@ class MatchOptions:
     orthoprods_k: int = 40
     landmark_weight: float = 1.0
     multi_start: bool = True
+    spatial_start: bool = True
+    initial_map: str = "descriptors"
     transfer_volume: bool = True
     placement: str = "auto"
     untangle: bool = True
@@ -273,6 +288,7 @@ class MatchOptions:
             "zoomout": ("full", "fast", "none"),
             "mass": ("lumped", "consistent"),
             "placement": ("auto", "boundary", "alg1"),
+            "initial_map": ("descriptors", "spatial"),
         }
         for name, allowed in choices.items():
             if not isinstance(getattr(self, name), str) or getattr(self, name) not in allowed:
@@ -309,8 +325,8 @@ class MatchOptions:
         wv = self.working_vertices
         if wv is not None and (isinstance(wv, bool) or not isinstance(wv, (int, np.integer)) or wv < 100):
             raise VolFMapsError(f"options.working_vertices must be None or an integer >= 100, got {wv!r}")
-        for name in ("transfer_volume", "untangle", "retry_mirrored", "multi_start", "child_processes",
-                     "full_coverage", "fit_map_size"):
+        for name in ("transfer_volume", "untangle", "retry_mirrored", "multi_start", "spatial_start",
+                     "child_processes", "full_coverage", "fit_map_size"):
             if not isinstance(getattr(self, name), (bool, np.bool_)):
                 raise VolFMapsError(f"options.{name} must be True or False, got {getattr(self, name)!r}")
         lw = self.landmark_weight
@@ -831,6 +847,30 @@ AUTOMATIC_ORIENTATION_WEIGHT = 0.03
 MULTI_START_SIZES = (10, 15, 20, 30)
 
 
+#: Size of the initial map of :attr:`MatchOptions.spatial_start`'s candidate.
+SPATIAL_START_SIZE = 20
+
+
+def spatial_nearest(source_points: np.ndarray, target_points: np.ndarray) -> np.ndarray:
+    """Each target point's nearest source point once both sets are centred and scaled to unit RMS radius.
+
+    Parameters
+    ----------
+    source_points : (n1, 3) float ndarray
+    target_points : (n2, 3) float ndarray
+
+    Returns
+    -------
+    (n2,) int64 ndarray
+    """
+    def normalised(points: np.ndarray) -> np.ndarray:
+        centred = np.asarray(points, dtype=np.float64) - np.mean(points, axis=0)
+        radius = float(np.sqrt(np.mean(np.einsum("ij,ij->i", centred, centred))))
+        return centred / (radius if radius > 0 else 1.0)
+
+    return cKDTree(normalised(source_points)).query(normalised(target_points))[1].astype(np.int64)
+
+
 def _cover_source(result: MatchResult, options: MatchOptions, report: Reporter, at: float) -> None:
     """:attr:`MatchOptions.full_coverage`: pair the target's vertices one-to-one with the source's vertices placed
     on the target by the precise map (:func:`core.bijective.nearby_assignment`); ``result.surface_map`` in place.
@@ -888,7 +928,12 @@ def _estimate(source, target, options: MatchOptions, automatic_size: bool, repor
     sizes = [options.k_init]
     if automatic and options.multi_start and automatic_size:
         sizes = sorted({max(2, min(k, options.k_final, options.n_eigen)) for k in MULTI_START_SIZES})
-    candidates = [(replace(options, k_init=k), once(replace(options, k_init=k), f"initial map {k}: ")) for k in sizes]
+    starts = [replace(options, k_init=k) for k in sizes]
+    if len(sizes) > 1 and options.spatial_start and options.initial_map == "descriptors":
+        starts.append(replace(options, k_init=max(2, min(SPATIAL_START_SIZE, options.k_final, options.n_eigen)),
+                              initial_map="spatial"))
+    candidates = [(o, once(o, f"initial map {o.k_init}{' (spatial)' if o.initial_map == 'spatial' else ''}: "))
+                  for o in starts]
 
     def share(r: MatchResult) -> float:  # a collapsed map (nan: no face keeps a proper image) counts as mirrored
         return float(np.nan_to_num(r.diagnostics["surface_orientation_reversed"], nan=1.0))
@@ -901,7 +946,8 @@ def _estimate(source, target, options: MatchOptions, automatic_size: bool, repor
     options, first = min(candidates, key=rank)
     if len(candidates) > 1:
         first.diagnostics["initial_map_selection"] = {
-            str(o.k_init): {"laplacian_commutativity": r.diagnostics["fmap_laplacian_commutativity"],
+            str(o.k_init) + (" spatial" if o.initial_map == "spatial" else ""): {
+                            "laplacian_commutativity": r.diagnostics["fmap_laplacian_commutativity"],
                             "cycle_distance": r.diagnostics["map_cycle_distance"],
                             "orientation_reversed": r.diagnostics["surface_orientation_reversed"]}
             for o, r in candidates}
@@ -910,10 +956,12 @@ def _estimate(source, target, options: MatchOptions, automatic_size: bool, repor
     first_share = share(first)
     retry_options = replace(options, k_init=min(max(options.k_init, 40), options.k_final, options.n_eigen),
                             orientation_weight=options.orientation_weight or AUTOMATIC_ORIENTATION_WEIGHT,
-                            retry_mirrored=False)
-    unchanged = (retry_options.k_init, retry_options.orientation_weight) == (options.k_init, options.orientation_weight)
-    tried = any((o.k_init, o.orientation_weight) == (retry_options.k_init, retry_options.orientation_weight)
-                for o, _ in candidates)
+                            retry_mirrored=False, initial_map="descriptors")
+    def key(o: MatchOptions) -> tuple:
+        return o.k_init, o.orientation_weight, o.initial_map
+
+    unchanged = key(retry_options) == key(options)
+    tried = any(key(o) == key(retry_options) for o, _ in candidates)
     if not first_share > MIRRORED_SHARE or unchanged or tried:
         first.diagnostics["mirrored_retry"] = {"first_reversed": first_share, "retried": False}
         return first, options
@@ -1035,6 +1083,9 @@ def _match_once(
         weights = surface_mass(surfaces[1].vertices, surfaces[1].faces).diagonal()  # no element checks
         C0 = weighted_lstsq(on_surface(1, bases[1].functions[:, :k0]),
                             on_surface(0, bases[0].functions[:, :k0]), weights)
+    elif options.initial_map == "spatial":  # in the ZoomOut basis directly
+        C0 = pointmap_to_fmap(spatial_nearest(domains[0].vertices, domains[1].vertices),
+                              bases[0].functions[:, :k0], bases[1].functions[:, :k0], bases[1].mass)
     else:
         lm_vol = None
         if landmarks is not None:

@@ -9,7 +9,7 @@ import numpy as np
 import pytest
 from scipy.spatial import cKDTree
 
-from core import MatchOptions, match, metrics
+from core import MatchOptions, VolFMapsError, match, metrics
 from core.pipeline import MULTI_START_SIZES
 from core.pointmap import farthest_point_sampling
 from core.shapes import creature, fibonacci_sphere
@@ -67,3 +67,35 @@ def test_eight_landmarks_fix_a_pair_the_automatic_match_gets_wrong(source):
                                                   landmarks=landmarks), cache=cache)
     assert _error(fixed, source, truth) < 0.075
     assert _error(auto, source, truth) > 2 * _error(fixed, source, truth)
+
+
+def test_spatial_nearest_undoes_a_shift_and_a_scale():
+    from core.pipeline import spatial_nearest
+
+    points = np.random.default_rng(3).normal(size=(200, 3))
+    order = np.random.default_rng(4).permutation(200)
+    moved = 2.5 * points[order] + [10.0, -3.0, 1.0]
+    np.testing.assert_array_equal(spatial_nearest(points, moved), order)
+
+
+def test_the_spatial_start_keeps_a_symmetric_bar_from_matching_end_to_end():
+    """A bar twisted and bent (same tets, truth the identity) is as symmetric as a bar: every descriptor start came
+    out end to end (1.43 x cbrt(volume)). The spatial start is a candidate, ranked by the same rule, and kept
+    (measured 0.20; docs/matching.md)."""
+    from core.experiments import _unit
+    from core.shapes import twisted_bar
+
+    rest, bent = (_unit(m) for m in twisted_bar((16, 4, 4), twist=np.pi / 2, bend=np.pi / 3))
+
+    def error(r) -> float:
+        return float(np.linalg.norm(rest.vertices[r.volume_map] - rest.vertices, axis=1).mean())
+
+    with_start = match(rest, bent)
+    without = match(rest, bent, MatchOptions(spatial_start=False))
+    assert "20 spatial" in with_start.diagnostics["initial_map_selection"]
+    assert with_start.diagnostics["options"]["initial_map"] == "spatial"
+    assert "20 spatial" not in without.diagnostics["initial_map_selection"]
+    assert error(with_start) < 0.35 < 1.0 < error(without)
+    assert with_start.diagnostics["flipped_tets"] == 0
+    with pytest.raises(VolFMapsError, match="initial_map"):
+        match(rest, bent, MatchOptions(initial_map="bogus"))
