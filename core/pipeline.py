@@ -135,12 +135,12 @@ class MatchOptions:
         picks the most accurate candidate or one within 0.0003 of it (measured with the orientation term 0.01;
         cat -> lion: 0.197 with 20 and 40 only -> 0.0505; ``docs/matching.md``).
     spatial_start : bool
-        With ``multi_start``: one more candidate, :data:`SPATIAL_START_SIZE` x the same, starts from where the
-        shapes lie (``initial_map="spatial"``), ranked with the others by the same rule (default True). Intrinsic
-        descriptors cannot tell a shape from its symmetric copies: a bar twisted and bent, matched automatically,
-        came out end to end (1.44 x cbrt(volume)); the spatial start, kept by the rule, gave 0.20 before the
-        one-to-one rounds. On shapes placed differently it scores poorly and is not kept (FAUST: 0.54 m, its
-        Laplacian commutativity 0.41 against 0.19; ``docs/matching.md``).
+        With ``multi_start``: one more candidate, a :data:`SPATIAL_START_SIZE` x :data:`SPATIAL_START_SIZE` map
+        from where the shapes lie (``initial_map="spatial"``), ranked with the others by the same rule (default
+        True; about 2.5 s more at FAUST size). Intrinsic descriptors cannot tell a shape from its symmetric
+        copies: a bar twisted and bent, matched automatically, came out end to end (1.43 x cbrt(volume)); with the
+        spatial start, which the rule kept, 0.20. On shapes placed or posed differently it scores poorly and is
+        not kept (FAUST: 0.54 m, its Laplacian commutativity 0.41 against 0.19; ``docs/matching.md``).
     initial_map : {"descriptors", "spatial"}
         How the initial map is estimated: from the descriptor and commutativity energies (default, the paper's),
         or, ``"spatial"``, from the nearest neighbours in space of the two shapes centred and scaled to the same
