@@ -138,9 +138,11 @@ class MatchOptions:
         With ``multi_start``: one more candidate, a :data:`SPATIAL_START_SIZE` x :data:`SPATIAL_START_SIZE` map
         from where the shapes lie (``initial_map="spatial"``), ranked with the others by the same rule (default
         True; about 2.5 s more at FAUST size). Intrinsic descriptors cannot tell a shape from its symmetric
-        copies: a bar twisted and bent, matched automatically, came out end to end (1.43 x cbrt(volume)); with the
-        spatial start, which the rule kept, 0.20. On shapes placed or posed differently it scores poorly and is
-        not kept (FAUST: 0.54 m, its Laplacian commutativity 0.41 against 0.19; ``docs/matching.md``).
+        copies: a bar twisted and bent, matched automatically, came out end to end (1.43 x cbrt(volume)); the
+        spatial candidate gives 0.20, and the rule kept it on Python 3.13 + NumPy 2 but not on 3.11 + NumPy 1,
+        where the end-to-end map scored better (a symmetry scores alike). On shapes placed or posed differently
+        it scores poorly and is not kept (FAUST: 0.54 m, its Laplacian commutativity 0.41 against 0.19;
+        ``docs/matching.md``).
     initial_map : {"descriptors", "spatial"}
         How the initial map is estimated: from the descriptor and commutativity energies (default, the paper's),
         or, ``"spatial"``, from the nearest neighbours in space of the two shapes centred and scaled to the same
