@@ -34,7 +34,7 @@ from .fmap import (
 from .gradients import orientation_operators
 from .jsonable import jsonable
 from .mesh import TetMesh, TriMesh
-from .metrics import MIRRORED_SHARE, _enclosed_volume, cycle_distance, orientation_reversal
+from .metrics import MIRRORED_SHARE, _enclosed_volume, cycle_distance, normalization, orientation_reversal
 from .operators import surface_mass
 from .placement import (
     _project_boundary_where_valid,
@@ -143,10 +143,20 @@ class MatchOptions:
         where the end-to-end map scored better (a symmetry scores alike). On shapes placed or posed differently
         it scores poorly and is not kept (FAUST: 0.54 m, its Laplacian commutativity 0.41 against 0.19;
         ``docs/matching.md``).
-    initial_map : {"descriptors", "spatial"}
+    volume_start : bool
+        With ``multi_start`` on two tet meshes matched on their surfaces: one more candidate per size in
+        :data:`VOLUME_START_SIZES` (20), started from the volume's map (``initial_map="volume"``) and ranked with
+        the others by the same rule (default True). A twist or a bend changes the volume's spectrum less than the
+        surface's: on 18 bars twisted and bent (same tets), the default went from 9 above 0.05 x cbrt(volume) to
+        4 (all on one bar whose mesh keeps the section's quarter turns as symmetries), the demo's bar from 0.18
+        to exact; FAUST tets and the cactus kept their maps and took 2.5-18 s more (``docs/matching.md``).
+    initial_map : {"descriptors", "spatial", "volume"}
         How the initial map is estimated: from the descriptor and commutativity energies (default, the paper's),
         or, ``"spatial"``, from the nearest neighbours in space of the two shapes centred and scaled to the same
-        RMS radius (no rotation: the shapes are taken as placed alike, as in a scene).
+        RMS radius (no rotation: the shapes are taken as placed alike, as in a scene), or, ``"volume"`` (with
+        ``space="surface"``), from the volumetric map (descriptors, energies and ZoomOut on the volume LBO; the
+        paper's Alg. 3 reads it on the boundary), fitted in the surface basis at ``k_init``. Surfaces are
+        tetrahedralised for it.
     transfer_volume : bool
         Also place the source tet mesh in the target.
     placement : {"auto", "boundary", "alg1"}
@@ -251,6 +261,7 @@ class MatchOptions:
     landmark_weight: float = 1.0
     multi_start: bool = True
     spatial_start: bool = True
+    volume_start: bool = True
     initial_map: str = "descriptors"
     transfer_volume: bool = True
     placement: str = "auto"
@@ -290,7 +301,7 @@ class MatchOptions:
             "zoomout": ("full", "fast", "none"),
             "mass": ("lumped", "consistent"),
             "placement": ("auto", "boundary", "alg1"),
-            "initial_map": ("descriptors", "spatial"),
+            "initial_map": ("descriptors", "spatial", "volume"),
         }
         for name, allowed in choices.items():
             if not isinstance(getattr(self, name), str) or getattr(self, name) not in allowed:
@@ -328,7 +339,7 @@ class MatchOptions:
         if wv is not None and (isinstance(wv, bool) or not isinstance(wv, (int, np.integer)) or wv < 100):
             raise VolFMapsError(f"options.working_vertices must be None or an integer >= 100, got {wv!r}")
         for name in ("transfer_volume", "untangle", "retry_mirrored", "multi_start", "spatial_start",
-                     "child_processes", "full_coverage", "fit_map_size"):
+                     "volume_start", "child_processes", "full_coverage", "fit_map_size"):
             if not isinstance(getattr(self, name), (bool, np.bool_)):
                 raise VolFMapsError(f"options.{name} must be True or False, got {getattr(self, name)!r}")
         lw = self.landmark_weight
@@ -852,6 +863,33 @@ MULTI_START_SIZES = (10, 15, 20, 30)
 #: Size of the initial map of :attr:`MatchOptions.spatial_start`'s candidate.
 SPATIAL_START_SIZE = 20
 
+#: In the selection's score the cycle distance counts from this share of the surfaces' mean edge length (relative to
+#: sqrt(area), as the distance is). On one shared mesh a candidate can be exactly one-to-one, cycle distance 0,
+#: and every such candidate then scored 0 alike, a symmetric copy as well as the truth: on bars twisted and bent
+#: the first of them was kept, end to end (1.47 x cbrt(volume)) or twisted (0.46), against a volume start with a
+#: Laplacian commutativity of 0.1173-0.1275 where theirs was 0.1305-0.2353 (``docs/matching.md``). The floor only
+#: reaches the near-exact: FAUST's candidates are 0.0041-0.0060, the floor there 0.0012.
+CYCLE_DISTANCE_FLOOR = 0.1
+
+
+def selection_score(result: MatchResult) -> float:
+    """The selection rule's score of a candidate (smaller is better): its Laplacian commutativity times its cycle
+    distance, the latter at least :data:`CYCLE_DISTANCE_FLOOR` of the surfaces' mean edge length over sqrt(area);
+    ``inf`` where either is undefined."""
+    d = result.diagnostics
+    def edge(s: TriMesh) -> float:
+        e = s.edges()
+        return float(np.linalg.norm(s.vertices[e[:, 0]] - s.vertices[e[:, 1]], axis=1).mean()) / normalization(s)
+
+    floor = CYCLE_DISTANCE_FLOOR * (edge(result.source_surface) + edge(result.target_surface)) / 2
+    score = d["fmap_laplacian_commutativity"] * max(d["map_cycle_distance"], floor)
+    return float(np.nan_to_num(score, nan=np.inf))
+
+
+#: Sizes of the volume's initial maps behind :attr:`MatchOptions.volume_start`'s candidates; the surface basis
+#: takes the volume's map at the same size.
+VOLUME_START_SIZES = (20,)
+
 
 def spatial_nearest(source_points: np.ndarray, target_points: np.ndarray) -> np.ndarray:
     """Each target point's nearest source point once both sets are centred and scaled to unit RMS radius.
@@ -934,23 +972,25 @@ def _estimate(source, target, options: MatchOptions, automatic_size: bool, repor
     if len(sizes) > 1 and options.spatial_start and options.initial_map == "descriptors":
         starts.append(replace(options, k_init=max(2, min(SPATIAL_START_SIZE, options.k_final, options.n_eigen)),
                               initial_map="spatial"))
-    candidates = [(o, once(o, f"initial map {o.k_init}{' (spatial)' if o.initial_map == 'spatial' else ''}: "))
-                  for o in starts]
+    if len(sizes) > 1 and options.volume_start and options.initial_map == "descriptors" \
+            and options.space == "surface" and isinstance(source, TetMesh):
+        starts += [replace(options, k_init=max(2, min(k, options.k_final, options.n_eigen)), initial_map="volume")
+                   for k in VOLUME_START_SIZES]
+    candidates = [(o, once(o, f"initial map {_start_name(o)}: ")) for o in starts]
 
     def share(r: MatchResult) -> float:  # a collapsed map (nan: no face keeps a proper image) counts as mirrored
         return float(np.nan_to_num(r.diagnostics["surface_orientation_reversed"], nan=1.0))
 
     def rank(item) -> tuple:
-        d = item[1].diagnostics
-        score = float(np.nan_to_num(d["fmap_laplacian_commutativity"] * d["map_cycle_distance"], nan=np.inf))
-        return (share(item[1]) > MIRRORED_SHARE, score)
+        return (share(item[1]) > MIRRORED_SHARE, selection_score(item[1]))
 
     options, first = min(candidates, key=rank)
     if len(candidates) > 1:
         first.diagnostics["initial_map_selection"] = {
-            str(o.k_init) + (" spatial" if o.initial_map == "spatial" else ""): {
+            _start_name(o): {
                             "laplacian_commutativity": r.diagnostics["fmap_laplacian_commutativity"],
                             "cycle_distance": r.diagnostics["map_cycle_distance"],
+                            "score": selection_score(r),
                             "orientation_reversed": r.diagnostics["surface_orientation_reversed"]}
             for o, r in candidates}
     if not (automatic and options.retry_mirrored):
@@ -970,6 +1010,8 @@ def _estimate(source, target, options: MatchOptions, automatic_size: bool, repor
     second = once(retry_options, "map looked mirrored, retrying: ")
     second_share = share(second)
     kept, kept_options = (second, retry_options) if second_share < first_share else (first, options)
+    if kept is second and "initial_map_selection" in first.diagnostics:
+        second.diagnostics["initial_map_selection"] = first.diagnostics["initial_map_selection"]
     kept.diagnostics["mirrored_retry"] = {
         "first_reversed": first_share, "retried": True, "retry_reversed": second_share,
         "kept": "retry" if kept is second else "first",
@@ -978,6 +1020,28 @@ def _estimate(source, target, options: MatchOptions, automatic_size: bool, repor
     kept.diagnostics["total_seconds"] = round(first.diagnostics["total_seconds"]
                                               + second.diagnostics["total_seconds"], 3)
     return kept, kept_options
+
+
+def _start_name(options: MatchOptions) -> str:
+    """A candidate's key in ``diagnostics["initial_map_selection"]``: its size, and how it started unless from
+    descriptors (``"20"``, ``"20 spatial"``, ``"10 volume"``)."""
+    return str(options.k_init) + ("" if options.initial_map == "descriptors" else f" {options.initial_map}")
+
+
+def _volume_initial_map(source, target, options: MatchOptions, bases: list, surfaces: list, on_surface,
+                        k: int, report: Reporter, cache) -> np.ndarray:
+    """:attr:`MatchOptions.initial_map` ``"volume"``: the surface map (Alg. 3) of the volumetric map started at
+    ``options.k_init``, fitted in the surface basis at size ``k``.
+
+    Returns
+    -------
+    (k, k) float ndarray
+    """
+    volume = _match_once(source, target, replace(options, space="volume", initial_map="descriptors"),
+                         report.sub(0.0, 0.7), report.cancel, cache)
+    weights = surface_mass(surfaces[1].vertices, surfaces[1].faces).diagonal()
+    return weighted_lstsq(on_surface(1, bases[1].functions[:, :k]),
+                          on_surface(0, bases[0].functions[:, :k])[volume.surface_map], weights)
 
 
 def _match_once(
@@ -1077,7 +1141,8 @@ def _match_once(
     # 3. initial map
     report(0.72, "initial functional map")
     # a known identity needs no estimate: the exact map at the final size, no ZoomOut from a small one
-    k0 = k_final if options.correspondence == "identity" else options.k_init
+    # and the volume's map is fitted at the final size: ZoomOut on the surface moved it away (bars: 0.0003 -> 0.05)
+    k0 = k_final if options.correspondence == "identity" or options.initial_map == "volume" else options.k_init
     if options.correspondence == "identity" and identity_on is domains:
         C0 = pointmap_to_fmap(np.arange(domains[1].n_vertices), bases[0].functions[:, :k0],
                               bases[1].functions[:, :k0], bases[1].mass)
@@ -1085,6 +1150,8 @@ def _match_once(
         weights = surface_mass(surfaces[1].vertices, surfaces[1].faces).diagonal()  # no element checks
         C0 = weighted_lstsq(on_surface(1, bases[1].functions[:, :k0]),
                             on_surface(0, bases[0].functions[:, :k0]), weights)
+    elif options.initial_map == "volume" and options.space == "surface":
+        C0 = _volume_initial_map(source, target, options, bases, surfaces, on_surface, k0, report, cache)
     elif options.initial_map == "spatial":  # in the ZoomOut basis directly
         C0 = pointmap_to_fmap(spatial_nearest(domains[0].vertices, domains[1].vertices),
                               bases[0].functions[:, :k0], bases[1].functions[:, :k0], bases[1].mass)
