@@ -9,7 +9,7 @@ import numpy as np
 import pytest
 from scipy.spatial import cKDTree
 
-from core import MatchOptions, VolFMapsError, match, metrics
+from core import MatchOptions, TriMesh, VolFMapsError, match, metrics
 from core.pipeline import MULTI_START_SIZES
 from core.pointmap import farthest_point_sampling
 from core.shapes import creature, fibonacci_sphere
@@ -110,3 +110,55 @@ def test_the_spatial_start_matches_a_symmetric_bar_the_right_way_round():
         "initial_map_selection"]
     with pytest.raises(VolFMapsError, match="initial_map"):
         match(rest, bent, MatchOptions(initial_map="bogus"))
+
+
+def test_the_volume_start_matches_a_twisted_bent_bar_exactly():
+    """The demo's bar (24 x 6 x 6 cells, twisted 90 degrees, bent 60 degrees; same tets, truth the identity): every
+    surface start is off (the spatial one, the best of them, 0.18-0.25 x cbrt(volume) after the rounds); the volume
+    start is exact, its Laplacian commutativity the lowest, and the default keeps it (docs/matching.md)."""
+    from core.experiments import _unit
+    from core.pipeline import selection_score
+    from core.shapes import twisted_bar
+
+    rest, bent = (_unit(m) for m in twisted_bar((24, 6, 6), twist=np.pi / 2, bend=np.pi / 3))
+
+    def error(r) -> float:
+        return float(np.linalg.norm(rest.vertices[r.volume_map] - rest.vertices, axis=1).mean())
+
+    cache: dict = {}
+    default = match(rest, bent, cache=cache)
+    selection = default.diagnostics["initial_map_selection"]
+    assert "20 volume" in selection
+    best = min(selection, key=lambda k: selection[k]["score"])
+    assert best == "20 volume"
+    assert selection["20 volume"]["laplacian_commutativity"] < 0.8 * min(
+        v["laplacian_commutativity"] for k, v in selection.items() if k != "20 volume")
+    assert error(default) < 0.01
+    assert default.diagnostics["flipped_tets"] == 0
+    assert selection_score(default) > 0  # the cycle-distance floor: an exactly one-to-one map does not score 0
+    without = match(rest, bent, MatchOptions(volume_start=False), cache=cache)
+    assert "20 volume" not in without.diagnostics["initial_map_selection"]
+    assert error(without) > 0.1
+
+
+def test_the_volume_start_is_the_volumetric_maps_surface_map():
+    """``initial_map="volume"`` fits the volumetric map's surface map (Alg. 3) in the surface basis at the final
+    size, so the surface map it gives is that one (on tet meshes, exactly, and on surfaces, which it tetrahedralises,
+    up to neighbours: the two runs share the cache, so the same tets)."""
+    from core.experiments import _unit
+    from core.shapes import icosphere, twisted_bar
+
+    sphere = icosphere(3)
+    blob = TriMesh(sphere.vertices * [1.3, 1.0, 0.8], sphere.faces)
+    bumped = TriMesh(blob.vertices * (1 + 0.1 * np.sin(3 * blob.vertices[:, [0]])), blob.faces)
+    pairs = [tuple(_unit(m) for m in twisted_bar((12, 6, 3), twist=0.5, bend=1.0)), (blob, bumped)]
+    for source, target in pairs:
+        cache: dict = {}
+        one = dict(k_init=20, multi_start=False, retry_mirrored=False, bijective_iterations=0, transfer_volume=False)
+        volume = match(source, target, MatchOptions(space="volume", **one), cache=cache)
+        started = match(source, target, MatchOptions(initial_map="volume", **one), cache=cache)
+        assert started.diagnostics["sizes"]["k_init"] == started.diagnostics["sizes"]["k_final"]
+        on = volume.source_surface.vertices
+        apart = np.linalg.norm(on[started.surface_map] - on[volume.surface_map], axis=1).mean()
+        assert apart < 0.03 * metrics.normalization(volume.source_surface)  # measured 0 (bar), 0.013 (blobs)
+    assert np.mean(started.surface_map == volume.surface_map) > 0.7  # the blobs: neighbours, 74% the same vertex
