@@ -1038,7 +1038,7 @@ def _volume_initial_map(source, target, options: MatchOptions, bases: list, surf
     (k, k) float ndarray
     """
     volume = _match_once(source, target, replace(options, space="volume", initial_map="descriptors"),
-                         report.sub(0.0, 0.7), report.cancel, cache)
+                         report.sub(0.72, 0.75), report.cancel, cache)
     weights = surface_mass(surfaces[1].vertices, surfaces[1].faces).diagonal()
     return weighted_lstsq(on_surface(1, bases[1].functions[:, :k]),
                           on_surface(0, bases[0].functions[:, :k])[volume.surface_map], weights)
