@@ -149,7 +149,8 @@ class MatchOptions:
         the others by the same rule (default True). A twist or a bend changes the volume's spectrum less than the
         surface's: on 18 bars twisted and bent (same tets), the default went from 9 above 0.05 x cbrt(volume) to
         4 (all on one bar whose mesh keeps the section's quarter turns as symmetries), the demo's bar from 0.18
-        to exact; FAUST tets and the cactus kept their maps and took 2.5-18 s more (``docs/matching.md``).
+        to exact. It was not kept on FAUST tets, the cactus or armadillo03: up to 7 s more on the small pairs, 54 s
+        of 272 on armadillo03's 27,211 tet vertices (``docs/matching.md``).
     initial_map : {"descriptors", "spatial", "volume"}
         How the initial map is estimated: from the descriptor and commutativity energies (default, the paper's),
         or, ``"spatial"``, from the nearest neighbours in space of the two shapes centred and scaled to the same
