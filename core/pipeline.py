@@ -148,16 +148,17 @@ class MatchOptions:
         :data:`VOLUME_START_SIZES` (20), started from the volume's map (``initial_map="volume"``) and ranked with
         the others by the same rule (default True). A twist or a bend changes the volume's spectrum less than the
         surface's: on 18 bars twisted and bent (same tets), the default went from 9 above 0.05 x cbrt(volume) to
-        4 (all on one bar whose mesh keeps the section's quarter turns as symmetries), the demo's bar from 0.18
-        to exact. It was not kept on FAUST tets, the cactus or armadillo03: up to 7 s more on the small pairs, 54 s
+        4 (all on one bar whose mesh keeps the section's quarter turns as symmetries), ``core.demo``'s bar from
+        0.18 to exact. It was not kept on FAUST tets, the cactus or armadillo03: up to 7 s more on the small pairs, 54 s
         of 272 on armadillo03's 27,211 tet vertices (``docs/matching.md``).
     initial_map : {"descriptors", "spatial", "volume"}
         How the initial map is estimated: from the descriptor and commutativity energies (default, the paper's),
         or, ``"spatial"``, from the nearest neighbours in space of the two shapes centred and scaled to the same
         RMS radius (no rotation: the shapes are taken as placed alike, as in a scene), or, ``"volume"`` (with
         ``space="surface"``), from the volumetric map (descriptors, energies and ZoomOut on the volume LBO; the
-        paper's Alg. 3 reads it on the boundary), fitted in the surface basis at ``k_init``. Surfaces are
-        tetrahedralised for it.
+        paper's Alg. 3 reads it on the boundary), started at ``k_init`` and fitted in the surface basis at
+        ``k_final`` (no ZoomOut on the surface after it). Surfaces are tetrahedralised for it; with
+        ``space="volume"`` it is the descriptor start.
     transfer_volume : bool
         Also place the source tet mesh in the target.
     placement : {"auto", "boundary", "alg1"}
