@@ -983,18 +983,17 @@ def _estimate(source, target, options: MatchOptions, automatic_size: bool, repor
     def share(r: MatchResult) -> float:  # a collapsed map (nan: no face keeps a proper image) counts as mirrored
         return float(np.nan_to_num(r.diagnostics["surface_orientation_reversed"], nan=1.0))
 
-    def rank(item) -> tuple:
-        return (share(item[1]) > MIRRORED_SHARE, selection_score(item[1]))
-
-    options, first = min(candidates, key=rank)
+    scores = [selection_score(r) for _, r in candidates]
+    best = min(range(len(candidates)), key=lambda i: (share(candidates[i][1]) > MIRRORED_SHARE, scores[i]))
+    options, first = candidates[best]
     if len(candidates) > 1:
         first.diagnostics["initial_map_selection"] = {
             _start_name(o): {
                             "laplacian_commutativity": r.diagnostics["fmap_laplacian_commutativity"],
                             "cycle_distance": r.diagnostics["map_cycle_distance"],
-                            "score": selection_score(r),
+                            "score": score,
                             "orientation_reversed": r.diagnostics["surface_orientation_reversed"]}
-            for o, r in candidates}
+            for (o, r), score in zip(candidates, scores)}
     if not (automatic and options.retry_mirrored):
         return first, options
     first_share = share(first)
@@ -1144,7 +1143,8 @@ def _match_once(
     report(0.72, "initial functional map")
     # a known identity needs no estimate: the exact map at the final size, no ZoomOut from a small one
     # and the volume's map is fitted at the final size: ZoomOut on the surface moved it away (bars: 0.0003 -> 0.05)
-    k0 = k_final if options.correspondence == "identity" or options.initial_map == "volume" else options.k_init
+    from_volume = options.initial_map == "volume" and options.space == "surface"
+    k0 = k_final if options.correspondence == "identity" or from_volume else options.k_init
     if options.correspondence == "identity" and identity_on is domains:
         C0 = pointmap_to_fmap(np.arange(domains[1].n_vertices), bases[0].functions[:, :k0],
                               bases[1].functions[:, :k0], bases[1].mass)
@@ -1152,7 +1152,7 @@ def _match_once(
         weights = surface_mass(surfaces[1].vertices, surfaces[1].faces).diagonal()  # no element checks
         C0 = weighted_lstsq(on_surface(1, bases[1].functions[:, :k0]),
                             on_surface(0, bases[0].functions[:, :k0]), weights)
-    elif options.initial_map == "volume" and options.space == "surface":
+    elif from_volume:
         C0 = _volume_initial_map(source, target, options, bases, surfaces, on_surface, k0, report, cache)
     elif options.initial_map == "spatial":  # in the ZoomOut basis directly
         C0 = pointmap_to_fmap(spatial_nearest(domains[0].vertices, domains[1].vertices),
