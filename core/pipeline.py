@@ -12,6 +12,7 @@ from __future__ import annotations
 import contextlib
 import hashlib
 import os
+import threading
 import time
 from dataclasses import dataclass, field, fields, replace
 
@@ -572,9 +573,30 @@ def tetrahedralize_key(mesh: TriMesh, preset: str, edge_length_fac: float | None
 _MISSING = object()
 
 
+_THREAD_LOCKS: dict = {}  # (id(cache), key) -> the lock of an entry a thread of this process is computing
+_THREAD_LOCKS_GUARD = threading.Lock()
+
+
+@contextlib.contextmanager
+def _computing_in_this_process(cache, key: tuple, check=None):
+    """Hold the entry's lock while computing it: another thread asking for the same entry of the same cache (the
+    volume start beside the background tetrahedralisation) waits for it instead of computing it again."""
+    with _THREAD_LOCKS_GUARD:
+        lock = _THREAD_LOCKS.setdefault((id(cache), key), threading.Lock())
+    while not lock.acquire(timeout=0.2):
+        if check is not None:
+            check()
+    try:
+        yield
+    finally:
+        with _THREAD_LOCKS_GUARD:
+            _THREAD_LOCKS.pop((id(cache), key), None)
+        lock.release()
+
+
 def _cached(cache: dict | None, key: tuple, hits: list, compute, check=None):
     """``cache[key]``, or ``compute()`` stored there; ``check()`` (a cancel check) runs while waiting for
-    another process computing the same entry."""
+    another thread or process computing the same entry."""
     if cache is None:
         return compute()
 
@@ -590,7 +612,8 @@ def _cached(cache: dict | None, key: tuple, hits: list, compute, check=None):
     if value is not _MISSING:
         return value
     # a DiskCache shared with another process: whoever takes the lock computes, the other reads it after
-    with (cache.computing(key, check=check) if hasattr(cache, "computing") else contextlib.nullcontext()):
+    with _computing_in_this_process(cache, key, check), \
+            (cache.computing(key, check=check) if hasattr(cache, "computing") else contextlib.nullcontext()):
         value = stored()
         if value is _MISSING:
             value = compute()
@@ -638,7 +661,9 @@ def match(
     volumes = None
     if options.transfer_volume and options.space == "surface" and isinstance(source, TriMesh) \
             and isinstance(target, TriMesh):
-        # the surface correspondence needs no tets: fTetWild runs meanwhile, in its child processes
+        # the surface correspondence needs no tets: fTetWild runs meanwhile, in its child processes; through a
+        # cache, which the volume start (initial_map="volume") reads instead of running fTetWild again
+        cache = {} if cache is None else cache
         volumes = _BackgroundTetrahedralization([source, target], options, cancel, cache)
     try:
         start = time.perf_counter()
@@ -1358,8 +1383,6 @@ class _BackgroundTetrahedralization:
     target's are still being made."""
 
     def __init__(self, surfaces: list, options: MatchOptions, cancel: CancelFlag, cache) -> None:
-        import threading
-
         self._stop = threading.Event()
         self._hits: list = [[], []]
         self._value: list = [None, None]

@@ -493,6 +493,36 @@ def test_two_processes_sharing_a_disk_cache_compute_an_entry_once(tmp_path):
     assert sorted(o[0].strip() for o in outs) == ["[0, 1, 2, 3, 4] ['slow']", "[0, 1, 2, 3, 4] []"]
 
 
+def test_two_threads_sharing_a_dict_cache_compute_an_entry_once():
+    """The background tetrahedralisation and the volume start ask for the same tets at once: one computes them."""
+    import threading
+    import time
+
+    from core.pipeline import _cached
+
+    cache: dict = {}
+    computed: list = []
+    values: list = [None, None]
+    hits: list = [[], []]
+
+    def compute():
+        computed.append(1)
+        time.sleep(0.5)
+        return [1, 2, 3]
+
+    def ask(i: int) -> None:
+        values[i] = _cached(cache, ("slow", 1), hits[i], compute)
+
+    first = threading.Thread(target=ask, args=(0,))
+    first.start()
+    time.sleep(0.1)
+    ask(1)
+    first.join()
+    assert len(computed) == 1
+    assert values[0] is values[1]
+    assert hits == [[], ["slow"]]
+
+
 def test_waiting_for_a_cache_lock_honours_cancel(tmp_path):
     from core import Cancelled, DiskCache
 

@@ -163,3 +163,31 @@ def test_the_volume_start_is_the_volumetric_maps_surface_map():
         assert apart < 0.03 * metrics.normalization(volume.source_surface)  # measured 0 (bar), 0.013 (blobs)
         if isinstance(source, TetMesh):  # the blobs' maps are neighbours: 69-74% the same vertex across fTetWild runs
             assert np.array_equal(started.surface_map, volume.surface_map)
+
+
+def test_the_volume_start_on_surfaces_tetrahedralises_each_shape_once(monkeypatch):
+    """On surfaces, ``initial_map="volume"`` needs the tets the background tetrahedralisation is making: it waits
+    for them (one fTetWild run per shape), and the placed volume is made of the same tets."""
+    import threading
+
+    from core import pipeline
+    from core.shapes import icosphere
+
+    sphere = icosphere(3)
+    blob = TriMesh(sphere.vertices * [1.3, 1.0, 0.8], sphere.faces)
+    bumped = TriMesh(blob.vertices * (1 + 0.1 * np.sin(3 * blob.vertices[:, [0]])), blob.faces)
+    runs: list = []
+    guard = threading.Lock()
+    real = pipeline.tetrahedralize
+
+    def counted(surface, *args, **kwargs):
+        with guard:
+            runs.append(surface.n_vertices)
+        return real(surface, *args, **kwargs)
+
+    monkeypatch.setattr(pipeline, "tetrahedralize", counted)
+    r = match(blob, bumped, MatchOptions(initial_map="volume", k_init=20, multi_start=False, retry_mirrored=False,
+                                         bijective_iterations=0))
+    assert len(runs) == 2  # 4 before the start waited for the background's tets
+    assert r.transferred_volume.n_vertices == r.source_tets.n_vertices
+    assert r.diagnostics["flipped_tets"] == 0
