@@ -176,12 +176,15 @@ class MatchOptions:
         vertex in linear time; the tets and bases then cost the same at any input resolution. Default
         8,000 (FAUST's 6,890 are matched as they are); None matches at full resolution, as the paper does.
     retry_mirrored : bool
-        With ``correspondence="auto"``: when the surface map looks mirrored
+        With ``correspondence="auto"`` or ``"landmarks"``: when the surface map looks mirrored
         (``diagnostics["surface_orientation_reversed"]`` above :data:`core.metrics.MIRRORED_SHARE`),
         match again with ``k_init`` at least 40 and the orientation term (0.03 unless set) on the
         same tets and bases, and keep the less mirrored result (``diagnostics["mirrored_retry"]``
         says what happened). On by default; the paper has no such step. FAUST 089 -> 090 surface:
-        0.055 m -> 0.020 m.
+        0.055 m -> 0.020 m. Landmarks that all lie on a mirror plane of the shape (a body's midline, a
+        bar's diagonal) cannot tell it from its mirror image, and landmark matching has no orientation
+        term unless set: on a square bar twisted by 1 rad, three such landmarks gave a map reversed
+        everywhere (0.36 x cbrt(volume)), and the retry gives the exact one.
     bijective_iterations : int or None
         After ZoomOut, this many rounds of a one-to-one point map (a linear assignment) and the functional
         map fitted to it (:mod:`core.bijective`; surface correspondence only, up to
@@ -652,7 +655,7 @@ def match(
     """
     given = options or MatchOptions()
     options = given.validated()
-    if options.correspondence == "auto" and (options.retry_mirrored or options.multi_start):
+    if options.correspondence != "identity" and (options.retry_mirrored or options.multi_start):
         cache = {} if cache is None else cache  # every candidate must see the same tet meshes and bases
     report = Reporter(progress, cancel)
     wall = time.perf_counter()
@@ -1019,7 +1022,7 @@ def _estimate(source, target, options: MatchOptions, automatic_size: bool, repor
                             "score": score,
                             "orientation_reversed": r.diagnostics["surface_orientation_reversed"]}
             for (o, r), score in zip(candidates, scores)}
-    if not (automatic and options.retry_mirrored):
+    if not (options.correspondence in ("auto", "landmarks") and options.retry_mirrored):
         return first, options
     first_share = share(first)
     retry_options = replace(options, k_init=min(max(options.k_init, 40), options.k_final, options.n_eigen),

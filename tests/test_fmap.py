@@ -220,6 +220,31 @@ def test_match_with_landmarks_finds_the_deformation(bar_pair, basis):
     assert set(r.diagnostics["timings"]) >= {"eigenbasis", "initial_map", "zoomout", "pointmaps"}
 
 
+def test_landmarks_on_a_mirror_plane_are_retried_when_the_map_is_mirrored():
+    """Three landmarks on a square bar's diagonal plane fit the truth and its mirror image alike; landmark matching has
+    no orientation term, so it came out reversed everywhere, and the mirrored retry brings back the exact map."""
+    from core.experiments import _unit
+    from core.shapes import twisted_bar
+
+    rest, bent = (_unit(m) for m in twisted_bar((16, 4, 4), twist=1.0))
+    v = rest.boundary.surface.vertices
+    on_plane = [int(v[:, 0].argmin()), int(v[:, 0].argmax()), int(np.argmax(v[:, 1] + v[:, 2] - 0.1 * v[:, 0]))]
+    assert np.allclose(v[on_plane, 1], v[on_plane, 2])  # all three on the plane y = z
+    lm = np.column_stack([on_plane, on_plane])  # same tets: vertex i <-> vertex i
+    cache: dict = {}
+
+    def error(r) -> float:
+        return float(np.linalg.norm(rest.vertices[r.volume_map] - rest.vertices, axis=1).mean())
+
+    kept = match(rest, bent, MatchOptions(correspondence="landmarks", landmarks=lm, retry_mirrored=False), cache=cache)
+    assert kept.diagnostics["surface_orientation_reversed"] > 0.9 and error(kept) > 0.3  # measured 1.0, 0.36
+    retried = match(rest, bent, MatchOptions(correspondence="landmarks", landmarks=lm), cache=cache)
+    assert retried.diagnostics["mirrored_retry"]["kept"] == "retry"
+    assert retried.diagnostics["surface_orientation_reversed"] < 0.05
+    assert error(retried) < 0.01  # measured 0
+    assert retried.diagnostics["flipped_tets"] == 0
+
+
 def test_surface_pipeline_on_a_split_surface_with_loose_and_degenerate_parts(bar_pair):
     """Users' meshes are split at seams and carry junk; the surface pipeline cleans a copy."""
     from core import TriMesh
@@ -254,7 +279,7 @@ def test_surface_pipeline_on_a_split_surface_with_loose_and_degenerate_parts(bar
 def test_match_identity_fast_zoomout_and_determinism(bar_pair):
     rest, bent = bar_pair
     opts = MatchOptions.paper(correspondence="identity", n_eigen=60, k_final=40, zoomout="fast", fast_samples=300,
-                        retry_mirrored=True)  # only automatic maps are retried
+                        retry_mirrored=True)  # only estimated maps are retried
     r1, r2 = match(rest, bent, opts), match(rest, bent, opts)
     assert "mirrored_retry" not in r1.diagnostics
     on_boundary = match(rest, bent,

@@ -98,8 +98,8 @@ def _parser() -> argparse.ArgumentParser:
                        help="weight of the orientation-preserving term (default -1: automatic, "
                             f"{AUTOMATIC_ORIENTATION_WEIGHT:g} without landmarks, 0 with)")
         m.add_argument("--no-retry-mirrored", action="store_true",
-                       help="keep an automatic map even when it looks mirrored (default: retry it with a 40 "
-                            "initial map and the orientation term)")
+                       help="keep a map (automatic or from landmarks) even when it looks mirrored (default: "
+                            "retry it with a 40 initial map and the orientation term)")
         m.add_argument("--k-final", type=int, default=120, help="functional-map size after ZoomOut (default: 120)")
         m.add_argument("--working-vertices", type=int, default=8000,
                        help="match meshes with more vertices on decimated copies of about this many, lifting the "

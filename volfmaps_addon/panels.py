@@ -106,6 +106,7 @@ class VIEW3D_PT_volfmaps_advanced(bpy.types.Panel):
         layout.prop(settings, "k_init")
         if settings.correspondence == "auto":
             layout.prop(settings, "orientation_weight")
+        if settings.correspondence in ("auto", "landmarks"):
             layout.prop(settings, "retry_mirrored")
         layout.prop(settings, "zoomout")
         layout.prop(settings, "working_vertices")

@@ -112,9 +112,9 @@ class VolFMapsSettings(bpy.types.PropertyGroup):
     )
     retry_mirrored: BoolProperty(
         name="Retry mirrored maps", default=True,
-        description="When an automatic map mirrors more than a quarter of the target (a left/right flip), "
-                    "match again with a 40 initial map and the orientation term, and keep the less mirrored "
-                    "map (not in the paper)",
+        description="When a map (automatic or from landmarks) mirrors more than a quarter of the target (a "
+                    "left/right flip), match again with a 40 initial map and the orientation term, and keep the "
+                    "less mirrored map (not in the paper)",
     )
     working_vertices: IntProperty(
         name="Working resolution", default=8000, min=0, max=200000,
