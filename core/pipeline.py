@@ -980,8 +980,8 @@ def _estimate(source, target, options: MatchOptions, automatic_size: bool, repor
     two directions are from inverting each other) is kept, preferring maps that do not look mirrored. Neither
     needs ground truth; on 12 procedural non-isometric pairs the product kept maps closer to the most accurate
     candidate than commutativity alone, and the same or equally accurate ones on the five shared pairs
-    (``docs/matching.md``). A map that still looks mirrored is matched again with ``k_init`` at least 40 and the
-    orientation term (``retry_mirrored``).
+    (``docs/matching.md``). A map that still looks mirrored, automatic or from landmarks, is matched again with
+    ``k_init`` at least 40 and the orientation term (``retry_mirrored``).
 
     Returns
     -------
