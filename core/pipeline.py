@@ -655,19 +655,18 @@ def match(
     """
     given = options or MatchOptions()
     options = given.validated()
-    if options.correspondence != "identity" and (options.retry_mirrored or options.multi_start):
-        cache = {} if cache is None else cache  # every candidate must see the same tet meshes and bases
+    # the surface correspondence needs no tets: fTetWild runs meanwhile, in its child processes
+    background = options.transfer_volume and options.space == "surface" and isinstance(source, TriMesh) \
+        and isinstance(target, TriMesh)
+    if background or (options.correspondence != "identity" and (options.retry_mirrored or options.multi_start)):
+        # every candidate must see the same tet meshes and bases; the volume start (initial_map="volume") reads
+        # the background's tets from it instead of running fTetWild again
+        cache = {} if cache is None else cache
     report = Reporter(progress, cancel)
     wall = time.perf_counter()
     if _needs_proxies(source, target, options):
         return _match_on_proxies(source, target, given, options, report, cache, wall)
-    volumes = None
-    if options.transfer_volume and options.space == "surface" and isinstance(source, TriMesh) \
-            and isinstance(target, TriMesh):
-        # the surface correspondence needs no tets: fTetWild runs meanwhile, in its child processes; through a
-        # cache, which the volume start (initial_map="volume") reads instead of running fTetWild again
-        cache = {} if cache is None else cache
-        volumes = _BackgroundTetrahedralization([source, target], options, cancel, cache)
+    volumes = _BackgroundTetrahedralization([source, target], options, cancel, cache) if background else None
     try:
         start = time.perf_counter()
         result, options = _estimate(source, target, options, given.k_init is None, report.sub(0.0, 0.75), cache)
@@ -1022,7 +1021,7 @@ def _estimate(source, target, options: MatchOptions, automatic_size: bool, repor
                             "score": score,
                             "orientation_reversed": r.diagnostics["surface_orientation_reversed"]}
             for (o, r), score in zip(candidates, scores)}
-    if not (options.correspondence in ("auto", "landmarks") and options.retry_mirrored):
+    if not (options.correspondence != "identity" and options.retry_mirrored):  # estimated maps: auto or landmarks
         return first, options
     first_share = share(first)
     retry_options = replace(options, k_init=min(max(options.k_init, 40), options.k_final, options.n_eigen),
