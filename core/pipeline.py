@@ -49,6 +49,7 @@ from .pointmap import farthest_point_sampling, fmap_to_pointmap, pointmap_to_fma
 from .precise import SurfacePoints, vertex_to_point_map
 from .progress import CancelFlag, ProgressCallback, Reporter, _is_cancelled
 from .spectral_metrics import fmap_laplacian_commutativity, fmap_orthogonality
+from .symmetry import rigid_symmetries
 from .tetrahedralize import (
     PRESETS,
     SurfaceEmbedding,
@@ -152,6 +153,16 @@ class MatchOptions:
         4 (all on one bar whose mesh keeps the section's quarter turns as symmetries), ``core.demo``'s bar from
         0.18 to exact. It was not kept on FAUST tets, the cactus or armadillo03: up to 7 s more on the small pairs, 54 s
         of 272 on armadillo03's 27,211 tet vertices (``docs/matching.md``).
+    symmetric_starts : bool
+        With ``multi_start``, when the source surface has rigid symmetries (proper rotations carrying its vertices
+        onto its vertices, :func:`core.symmetry.rigid_symmetries`: a square bar's quarter turns, a box's half
+        turns): each candidate's twin under the symmetry that lies nearest to where the shapes lie (the spatial
+        map, :func:`spatial_nearest`), refined from :data:`SYMMETRIC_START_SIZE` and ranked with the others
+        (default True). Intrinsic evidence cannot tell symmetric copies apart; where they are, the shapes'
+        positions pick one. On 18 procedural bars twisted and bent the maps above 0.05 x cbrt(volume) fell from
+        4 to 2 (all on the 16 x 4 x 4 bar) and none got worse by more than 0.011. Shapes without such a
+        symmetry (bodies, animals, fTetWild's meshes; a mirror image is not a rotation) get no twin and pay only
+        the search (``docs/matching.md``).
     initial_map : {"descriptors", "spatial", "volume"}
         How the initial map is estimated: from the descriptor and commutativity energies (default, the paper's),
         or, ``"spatial"``, from the nearest neighbours in space of the two shapes centred and scaled to the same
@@ -268,6 +279,7 @@ class MatchOptions:
     multi_start: bool = True
     spatial_start: bool = True
     volume_start: bool = True
+    symmetric_starts: bool = True
     initial_map: str = "descriptors"
     transfer_volume: bool = True
     placement: str = "auto"
@@ -345,7 +357,7 @@ class MatchOptions:
         if wv is not None and (isinstance(wv, bool) or not isinstance(wv, (int, np.integer)) or wv < 100):
             raise VolFMapsError(f"options.working_vertices must be None or an integer >= 100, got {wv!r}")
         for name in ("transfer_volume", "untangle", "retry_mirrored", "multi_start", "spatial_start",
-                     "volume_start", "child_processes", "full_coverage", "fit_map_size"):
+                     "volume_start", "symmetric_starts", "child_processes", "full_coverage", "fit_map_size"):
             if not isinstance(getattr(self, name), (bool, np.bool_)):
                 raise VolFMapsError(f"options.{name} must be True or False, got {getattr(self, name)!r}")
         lw = self.landmark_weight
@@ -901,19 +913,25 @@ SPATIAL_START_SIZE = 20
 CYCLE_DISTANCE_FLOOR = 0.1
 
 
+def _mean_edge_length(mesh: TriMesh) -> float:
+    """The mean length of ``mesh``'s edges."""
+    e = mesh.edges()
+    return float(np.linalg.norm(mesh.vertices[e[:, 0]] - mesh.vertices[e[:, 1]], axis=1).mean())
+
+
 def selection_score(result: MatchResult) -> float:
     """The selection rule's score of a candidate (smaller is better): its Laplacian commutativity times its cycle
     distance, the latter at least :data:`CYCLE_DISTANCE_FLOOR` of the surfaces' mean edge length over sqrt(area);
     ``inf`` where either is undefined."""
     d = result.diagnostics
-    def edge(s: TriMesh) -> float:
-        e = s.edges()
-        return float(np.linalg.norm(s.vertices[e[:, 0]] - s.vertices[e[:, 1]], axis=1).mean()) / normalization(s)
-
-    floor = CYCLE_DISTANCE_FLOOR * (edge(result.source_surface) + edge(result.target_surface)) / 2
+    floor = CYCLE_DISTANCE_FLOOR * sum(_mean_edge_length(m) / normalization(m)
+                                       for m in (result.source_surface, result.target_surface)) / 2
     score = d["fmap_laplacian_commutativity"] * max(d["map_cycle_distance"], floor)
     return float(np.nan_to_num(score, nan=np.inf))
 
+
+#: Size of the initial map each :attr:`MatchOptions.symmetric_starts` twin is refined from.
+SYMMETRIC_START_SIZE = 20
 
 #: Sizes of the volume's initial maps behind :attr:`MatchOptions.volume_start`'s candidates; the surface basis
 #: takes the volume's map at the same size.
@@ -979,8 +997,9 @@ def _estimate(source, target, options: MatchOptions, automatic_size: bool, repor
     two directions are from inverting each other) is kept, preferring maps that do not look mirrored. Neither
     needs ground truth; on 12 procedural non-isometric pairs the product kept maps closer to the most accurate
     candidate than commutativity alone, and the same or equally accurate ones on the five shared pairs
-    (``docs/matching.md``). A map that still looks mirrored, automatic or from landmarks, is matched again with
-    ``k_init`` at least 40 and the orientation term (``retry_mirrored``).
+    (``docs/matching.md``). Where the source has rigid symmetries, each candidate's twin nearest the spatial map
+    is ranked too (:attr:`MatchOptions.symmetric_starts`). A map that still looks mirrored, automatic or from
+    landmarks, is matched again with ``k_init`` at least 40 and the orientation term (``retry_mirrored``).
 
     Returns
     -------
@@ -988,10 +1007,10 @@ def _estimate(source, target, options: MatchOptions, automatic_size: bool, repor
     options : MatchOptions
         The options of the kept estimate.
     """
-    def once(opts: MatchOptions, message: str = "") -> MatchResult:
+    def once(opts: MatchOptions, message: str = "", start_map: np.ndarray | None = None) -> MatchResult:
         sub = report if not message else Reporter(
             None if report.progress is None else lambda f, m: report(f, f"{message}{m}"), report.cancel)
-        return _match_once(source, target, opts, sub, None, cache)
+        return _match_once(source, target, opts, sub, None, cache, start_map)
 
     automatic = options.correspondence == "auto"
     sizes = [options.k_init]
@@ -1006,21 +1025,30 @@ def _estimate(source, target, options: MatchOptions, automatic_size: bool, repor
         starts += [replace(options, k_init=max(2, min(k, options.k_final, options.n_eigen)), initial_map="volume")
                    for k in VOLUME_START_SIZES]
     candidates = [(o, once(o, f"initial map {_start_name(o)}: ")) for o in starts]
+    names = [_start_name(o) for o in starts]
 
     def share(r: MatchResult) -> float:  # a collapsed map (nan: no face keeps a proper image) counts as mirrored
         return float(np.nan_to_num(r.diagnostics["surface_orientation_reversed"], nan=1.0))
 
     scores = [selection_score(r) for _, r in candidates]
-    best = min(range(len(candidates)), key=lambda i: (share(candidates[i][1]) > MIRRORED_SHARE, scores[i]))
+    def rank(i: int) -> tuple:
+        return share(candidates[i][1]) > MIRRORED_SHARE, scores[i]
+
+    if len(candidates) > 1 and automatic and options.symmetric_starts:
+        twins = _symmetric_twins(candidates, once)
+        candidates += [(o, r) for o, r, _ in twins]
+        names += [name for _, _, name in twins]
+        scores += [selection_score(r) for _, r, _ in twins]
+    best = min(range(len(candidates)), key=rank)
     options, first = candidates[best]
     if len(candidates) > 1:
         first.diagnostics["initial_map_selection"] = {
-            _start_name(o): {
-                            "laplacian_commutativity": r.diagnostics["fmap_laplacian_commutativity"],
-                            "cycle_distance": r.diagnostics["map_cycle_distance"],
-                            "score": score,
-                            "orientation_reversed": r.diagnostics["surface_orientation_reversed"]}
-            for (o, r), score in zip(candidates, scores)}
+            name: {
+                "laplacian_commutativity": r.diagnostics["fmap_laplacian_commutativity"],
+                "cycle_distance": r.diagnostics["map_cycle_distance"],
+                "score": score,
+                "orientation_reversed": r.diagnostics["surface_orientation_reversed"]}
+            for name, (o, r), score in zip(names, candidates, scores)}
     if not (options.correspondence != "identity" and options.retry_mirrored):  # estimated maps: auto or landmarks
         return first, options
     first_share = share(first)
@@ -1050,6 +1078,36 @@ def _estimate(source, target, options: MatchOptions, automatic_size: bool, repor
     return kept, kept_options
 
 
+def _symmetric_twins(candidates: list, once) -> list:
+    """:attr:`MatchOptions.symmetric_starts`: for each candidate, its twin under the source's rigid symmetries
+    (:func:`core.symmetry.rigid_symmetries`) that lies nearest to the spatial map, refined from
+    :data:`SYMMETRIC_START_SIZE`; none for a candidate that itself lies nearest.
+
+    Returns
+    -------
+    list of (MatchOptions, MatchResult, str)
+        Each twin's options, result and key in ``diagnostics["initial_map_selection"]`` (``"20 volume x symmetry
+        3"``: the candidate ``"20 volume"`` composed with the third symmetry found).
+    """
+    source, target = candidates[0][1].source_surface, candidates[0][1].target_surface
+    symmetries = rigid_symmetries(source.vertices, _mean_edge_length(source))
+    if not symmetries:
+        return []
+    spatial = source.vertices[spatial_nearest(source.vertices, target.vertices)]
+    twins: list = []
+    for base, result in candidates:
+        maps = [result.surface_map] + [symmetry[result.surface_map] for symmetry in symmetries]
+        off = [float(np.linalg.norm(source.vertices[m] - spatial, axis=1).mean()) for m in maps]
+        nearest = int(np.argmin(off))
+        if nearest == 0:
+            continue
+        options = replace(base, initial_map="descriptors",
+                          k_init=max(2, min(SYMMETRIC_START_SIZE, base.k_final, base.n_eigen)))
+        name = f"{_start_name(base)} x symmetry {nearest}"
+        twins.append((options, once(options, f"initial map {name}: ", maps[nearest]), name))
+    return twins
+
+
 def _start_name(options: MatchOptions) -> str:
     """A candidate's key in ``diagnostics["initial_map_selection"]``: its size, and how it started unless from
     descriptors (``"20"``, ``"20 spatial"``, ``"10 volume"``)."""
@@ -1067,9 +1125,15 @@ def _volume_initial_map(source, target, options: MatchOptions, bases: list, surf
     """
     volume = _match_once(source, target, replace(options, space="volume", initial_map="descriptors"),
                          report.sub(0.72, 0.75), report.cancel, cache)
+    return _fit_surface_map(volume.surface_map, bases, surfaces, on_surface, k)
+
+
+def _fit_surface_map(surface_map: np.ndarray, bases: list, surfaces: list, on_surface, k: int) -> np.ndarray:
+    """The (k, k) functional map that best carries the bases' first ``k`` functions along ``surface_map`` (for each
+    target surface vertex a source one), by least squares on the target surface weighted by its vertex areas."""
     weights = surface_mass(surfaces[1].vertices, surfaces[1].faces).diagonal()
     return weighted_lstsq(on_surface(1, bases[1].functions[:, :k]),
-                          on_surface(0, bases[0].functions[:, :k])[volume.surface_map], weights)
+                          on_surface(0, bases[0].functions[:, :k])[surface_map], weights)
 
 
 def _match_once(
@@ -1079,8 +1143,10 @@ def _match_once(
     progress: ProgressCallback | None,
     cancel: CancelFlag,
     cache: dict | None,
+    start_map: np.ndarray | None = None,
 ) -> MatchResult:
-    """One estimate of the correspondence, without the placed volume (:func:`_place_stage` adds it)."""
+    """One estimate of the correspondence, without the placed volume (:func:`_place_stage` adds it); with
+    ``start_map`` (for each target surface vertex a source one) the initial map is fitted to it at ``k_init``."""
     report = Reporter(progress, cancel)
     hits: list = []
     timings: dict[str, float] = {}
@@ -1170,9 +1236,11 @@ def _match_once(
     report(0.72, "initial functional map")
     # a known identity needs no estimate: the exact map at the final size, no ZoomOut from a small one
     # and the volume's map is fitted at the final size: ZoomOut on the surface moved it away (bars: 0.0003 -> 0.05)
-    from_volume = options.initial_map == "volume" and options.space == "surface"
+    from_volume = options.initial_map == "volume" and options.space == "surface" and start_map is None
     k0 = k_final if options.correspondence == "identity" or from_volume else options.k_init
-    if options.correspondence == "identity" and identity_on is domains:
+    if start_map is not None:
+        C0 = _fit_surface_map(start_map, bases, surfaces, on_surface, k0)
+    elif options.correspondence == "identity" and identity_on is domains:
         C0 = pointmap_to_fmap(np.arange(domains[1].n_vertices), bases[0].functions[:, :k0],
                               bases[1].functions[:, :k0], bases[1].mass)
     elif options.correspondence == "identity":  # same surfaces, different tet meshes: fit on them
