@@ -38,7 +38,7 @@ from .precise import SurfacePoints
 from .rigging import transfer_weights
 from .tetrahedralize import PRESETS, SurfaceEmbedding, embed_surface, tet_quality, tetrahedralize
 from .untangling import untangle
-from .wrapping import wrap
+from .wrapping import wrap, wrap_defects
 
 __version__ = "0.1.0"
 
@@ -82,5 +82,6 @@ __all__ = [
     "transfer_weights",
     "untangle",
     "wrap",
+    "wrap_defects",
     "write_mesh",
 ]

@@ -22,7 +22,11 @@ from .placement import boundary_positions
 from .progress import CancelFlag, ProgressCallback, Reporter
 from .tetrahedralize import SurfaceLocator
 
-__all__ = ["wrap", "wrap_quality"]
+__all__ = ["wrap", "wrap_defects", "wrap_quality", "COLLAPSED_SHARE"]
+
+#: A wrapped face counts as collapsed when its area is below this share of its own area on the source, the source
+#: scaled to the target's area (:func:`wrap_defects`).
+COLLAPSED_SHARE = 0.01
 
 
 def _edge_weights(vertices: np.ndarray, faces: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
@@ -140,6 +144,44 @@ def _onto(P: np.ndarray, faces: np.ndarray, locator, target: TriMesh) -> np.ndar
         np.add.at(normals, faces[:, corner], face_normals)
     face, weights, _ = locator(P, normals)
     return np.einsum("mk,mkd->md", weights, target.vertices[target.faces[face]])
+
+
+def wrap_defects(wrapped: TriMesh, target: TriMesh, rest: TriMesh | None = None) -> np.ndarray:
+    """The faces of a wrapped mesh an artist should look at: flipped or collapsed.
+
+    Parameters
+    ----------
+    wrapped : TriMesh
+        From :func:`wrap`.
+    target : TriMesh
+        The surface it was wrapped on.
+    rest : TriMesh, optional
+        The source surface (the same faces as ``wrapped``); with it, faces whose area is below
+        :data:`COLLAPSED_SHARE` of their own area on it (scaled to the target's area) count as collapsed.
+
+    Returns
+    -------
+    (f,) bool ndarray
+        Faces whose normal opposes the target's normal under their centroid (flipped), or collapsed. Without
+        ground truth these are the defects a wrap can be checked for; on a fold (an armpit) the target under a
+        face's centroid can lie on the other side, so a face flagged there may be sound and a face on the wrong
+        side of the fold may be missed (``docs/matching.md``).
+    """
+    from .tetrahedralize import locate_on_surface
+
+    V, F = wrapped.vertices, wrapped.faces
+    normals = np.cross(V[F[:, 1]] - V[F[:, 0]], V[F[:, 2]] - V[F[:, 0]])
+    face, _, _ = locate_on_surface(V[F].mean(axis=1), target)
+    T = target.vertices[target.faces[face]]
+    flipped = np.einsum("ij,ij->i", normals, np.cross(T[:, 1] - T[:, 0], T[:, 2] - T[:, 0])) <= 0
+    if rest is None:
+        return flipped
+    if rest.faces.shape != F.shape or not np.array_equal(rest.faces, F):
+        raise VolFMapsError("wrap_defects: rest must be the surface that was wrapped (the same faces)")
+    R = rest.vertices
+    rest_area = np.linalg.norm(np.cross(R[F[:, 1]] - R[F[:, 0]], R[F[:, 2]] - R[F[:, 0]]), axis=1)
+    rest_area *= target.area / max(rest.area, 1e-300)
+    return flipped | (np.linalg.norm(normals, axis=1) < COLLAPSED_SHARE * rest_area)
 
 
 def wrap_quality(wrapped: TriMesh, target: TriMesh, reference_normals: np.ndarray | None = None) -> dict:

@@ -386,6 +386,10 @@ def test_show_correspondence_and_retopologize(scene, ext):
     co = np.zeros(len(wrapped.data.vertices) * 3, dtype=np.float32)
     wrapped.data.vertices.foreach_get("co", co)
     assert np.allclose(co.reshape(-1, 3).mean(axis=0), [3, 0, 0], atol=0.05)
+    defect = np.ones(len(wrapped.data.vertices), dtype=bool)
+    wrapped.data.attributes["volfmaps_wrap_defect"].data.foreach_get("value", defect)
+    assert not defect.any()  # identical spheres: nothing flipped or collapsed
+    assert wrapped.data.attributes.active.name == "volfmaps_wrap_defect"
 
 
 def test_retopologize_keeps_shape_keys_as_offsets(scene, ext):

@@ -4,7 +4,8 @@ import numpy as np
 import pytest
 from conftest import data_file
 
-from core import MatchOptions, TriMesh, match, read_mesh, wrap
+from core import MatchOptions, TriMesh, match, read_mesh, wrap, wrap_defects
+from core.errors import VolFMapsError
 from core.pointmap import farthest_point_sampling
 from core.shapes import icosphere
 from core.wrapping import wrap_quality
@@ -31,7 +32,7 @@ def test_wrap_on_faust_removes_most_collapses_and_flips():
     """FAUST 089 -> 090 with 5 landmarks. With nearest-neighbour maps, snapping to the matched vertices (the old
     Retopologize) flipped 29% of the faces and collapsed vertices onto each other. The default map is now
     one-to-one (FAUST shares a template): snapped, no two vertices meet and 7.1% of the faces flip; after wrap
-    (30 steps, normal-aware projection) the error is 0.0081 m and 0.24% of the faces flip (1.4% with the old
+    (30 steps, normal-aware projection) the error is 0.0081 m and 0.24-0.41% of the faces flip (1.4% with the old
     12 steps and nearest-point projection), every vertex on the surface, the closest pair 3.9e-5 of the
     diagonal apart: issue 12's bars (0.015 m, 1e-3, 1e-5, 0.5%)."""
     folder = data_file("surface/faust/tr_reg_089.off").parent
@@ -71,3 +72,19 @@ def test_wrap_refuses_bad_settings():
     r = match(sphere, sphere, MatchOptions(correspondence="identity", transfer_volume=False, n_eigen=30, k_final=20))
     with pytest.raises(Exception, match="iterations"):
         wrap(r, pull=float("nan"))
+
+
+def test_wrap_defects_finds_a_flipped_and_a_collapsed_face():
+    sphere = icosphere(2)
+    target = TriMesh(sphere.vertices * 2.0, sphere.faces)
+    assert not wrap_defects(target, target, sphere).any()  # the sphere on itself, at twice the size
+    flipped = sphere.faces.copy()
+    flipped[7] = flipped[7, ::-1]
+    assert np.flatnonzero(wrap_defects(TriMesh(target.vertices, flipped), target)).tolist() == [7]
+    collapsed = target.vertices.copy()
+    a, b, c = sphere.faces[3]
+    collapsed[a] = collapsed[b] + 1e-3 * (collapsed[c] - collapsed[b])  # face 3 nearly a segment
+    defects = wrap_defects(TriMesh(collapsed, sphere.faces), target, sphere)
+    assert defects[3]
+    with pytest.raises(VolFMapsError, match="same faces"):
+        wrap_defects(target, target, TriMesh(sphere.vertices, flipped))

@@ -9,7 +9,7 @@ import bpy
 import numpy as np
 from bpy.props import BoolProperty, EnumProperty, StringProperty
 
-from ..core import map_confidence, match, tetrahedralize, transfer_points, transfer_weights, wrap
+from ..core import map_confidence, match, tetrahedralize, transfer_points, transfer_weights, wrap, wrap_defects
 from ..core.metrics import MIRRORED_SHARE
 from ..core.pipeline import mesh_digest, tetrahedralize_key
 from ..core.transfer import weighted_lstsq
@@ -464,10 +464,19 @@ class VOLFMAPS_OT_retopologize(_PairOperator, bpy.types.Operator):
         if me.shape_keys is not None:
             scale = np.sqrt(result.target_surface.area / max(result.source_surface.area, 1e-300))
             _shape_keys_as_offsets(me, source, positions, scale)
+        defects = wrap_defects(wrapped, result.target_surface, result.source_surface)
+        marked = np.zeros(len(positions), dtype=bool)
+        marked[wrapped.faces[defects].ravel()] = True
+        me.attributes.active = set_attribute(me, PREFIX + "wrap_defect", marked, "POINT")  # for Select By Attribute
         me.update()
         obj = bpy.data.objects.new(f"{source.name}_wrapped_to_{payload['target']}", me)
         context.scene.collection.objects.link(obj)  # identity matrix: positions are world space
-        self.report({"INFO"}, f"created {obj.name}")
+        if defects.any():
+            self.report({"WARNING"}, f"created {obj.name}: {int(defects.sum())} of {len(defects)} triangles flipped "
+                                     f"or collapsed; their vertices are marked in {PREFIX}wrap_defect (Edit Mode: "
+                                     "Select > By Attribute) to fix by hand or with landmarks")
+        else:
+            self.report({"INFO"}, f"created {obj.name}: no flipped or collapsed triangles")
         return {"FINISHED"}
 
 
