@@ -431,7 +431,9 @@ class MatchResult:
         other stages are the kept candidate's and the steps after it), sizes, ||C||_O, ||C||_L, flipped
         tets and volume ratios, and ``surface_orientation_reversed``: the share of the target surface the
         surface map mirrors (:func:`core.metrics.orientation_reversal`; above about 0.25 the map is partly
-        flipped left/right: add landmarks, or use ``k_init=40``).
+        flipped left/right: add landmarks, or use ``k_init=40``). With several initial maps,
+        ``initial_map_selection`` scores each and ``initial_map_kept`` names the one kept (``"mirrored retry"``
+        when the retry replaced it).
     lbo_bases : (Basis, Basis) or None
         The Laplace-Beltrami bases of the two domains (the same objects as ``source_basis`` and
         ``target_basis`` for ``basis="lbo"``).
@@ -1049,6 +1051,7 @@ def _estimate(source, target, options: MatchOptions, automatic_size: bool, repor
                 "score": score,
                 "orientation_reversed": r.diagnostics["surface_orientation_reversed"]}
             for name, (o, r), score in zip(names, candidates, scores)}
+        first.diagnostics["initial_map_kept"] = names[best]
     if not (options.correspondence != "identity" and options.retry_mirrored):  # estimated maps: auto or landmarks
         return first, options
     first_share = share(first)
@@ -1068,6 +1071,7 @@ def _estimate(source, target, options: MatchOptions, automatic_size: bool, repor
     kept, kept_options = (second, retry_options) if second_share < first_share else (first, options)
     if kept is second and "initial_map_selection" in first.diagnostics:
         second.diagnostics["initial_map_selection"] = first.diagnostics["initial_map_selection"]
+        second.diagnostics["initial_map_kept"] = "mirrored retry"
     kept.diagnostics["mirrored_retry"] = {
         "first_reversed": first_share, "retried": True, "retry_reversed": second_share,
         "kept": "retry" if kept is second else "first",
