@@ -157,7 +157,8 @@ def wrap_defects(wrapped: TriMesh, target: TriMesh, rest: TriMesh | None = None)
         The surface it was wrapped on.
     rest : TriMesh, optional
         The source surface (the same faces as ``wrapped``); with it, faces whose area is below
-        :data:`COLLAPSED_SHARE` of their own area on it (scaled to the target's area) count as collapsed.
+        :data:`COLLAPSED_SHARE` of their own area on it (scaled to the target's area) count as collapsed, and
+        faces of no area on it (a messy input's) are not judged.
 
     Returns
     -------
@@ -181,7 +182,8 @@ def wrap_defects(wrapped: TriMesh, target: TriMesh, rest: TriMesh | None = None)
     R = rest.vertices
     rest_area = np.linalg.norm(np.cross(R[F[:, 1]] - R[F[:, 0]], R[F[:, 2]] - R[F[:, 0]]), axis=1)
     rest_area *= target.area / max(rest.area, 1e-300)
-    return flipped | (np.linalg.norm(normals, axis=1) < COLLAPSED_SHARE * rest_area)
+    judged = rest_area > 1e-12 * max(float(rest_area.max(initial=0.0)), 1e-300)  # degenerate on the source already
+    return judged & (flipped | (np.linalg.norm(normals, axis=1) < COLLAPSED_SHARE * rest_area))
 
 
 def wrap_quality(wrapped: TriMesh, target: TriMesh, reference_normals: np.ndarray | None = None) -> dict:

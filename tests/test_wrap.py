@@ -86,5 +86,11 @@ def test_wrap_defects_finds_a_flipped_and_a_collapsed_face():
     collapsed[a] = collapsed[b] + 1e-3 * (collapsed[c] - collapsed[b])  # face 3 nearly a segment
     defects = wrap_defects(TriMesh(collapsed, sphere.faces), target, sphere)
     assert defects[3]
+    # a face of no area on the source (three coincident vertices of a messy export) is not the wrap's defect
+    vertices = np.vstack([sphere.vertices, np.repeat(sphere.vertices[:1], 3, axis=0)])
+    faces = np.vstack([sphere.faces, sphere.n_vertices + np.arange(3)[None]])
+    messy = TriMesh(vertices, faces)
+    assert not wrap_defects(TriMesh(vertices * 2.0, faces), target, messy).any()
+    assert wrap_defects(TriMesh(vertices * 2.0, faces), target)[-1]  # without the source it counts as collapsed
     with pytest.raises(VolFMapsError, match="same faces"):
         wrap_defects(target, target, TriMesh(sphere.vertices, flipped))
