@@ -42,15 +42,24 @@ def _edge_weights(vertices: np.ndarray, faces: np.ndarray) -> tuple[np.ndarray, 
     return edges, weights
 
 
-def _bad_faces(positions: np.ndarray, faces: np.ndarray, target: TriMesh) -> np.ndarray:
-    """(f,) bool: faces collapsed (area below 1% of the mean) or flipped against the target's normal."""
+def _face_normals(vertices: np.ndarray, faces: np.ndarray) -> np.ndarray:
+    """(f, 3) unnormalised face normals (twice the area long)."""
+    return np.cross(vertices[faces[:, 1]] - vertices[faces[:, 0]], vertices[faces[:, 2]] - vertices[faces[:, 0]])
+
+
+def _target_normals_under(vertices: np.ndarray, faces: np.ndarray, target: TriMesh) -> np.ndarray:
+    """(f, 3) unnormalised normals of the target faces closest to each face's centroid."""
     from .tetrahedralize import locate_on_surface
 
-    normals = np.cross(positions[faces[:, 1]] - positions[faces[:, 0]], positions[faces[:, 2]] - positions[faces[:, 0]])
+    face, _, _ = locate_on_surface(vertices[faces].mean(axis=1), target)
+    return _face_normals(target.vertices, target.faces[face])
+
+
+def _bad_faces(positions: np.ndarray, faces: np.ndarray, target: TriMesh) -> np.ndarray:
+    """(f,) bool: faces collapsed (area below 1% of the mean) or flipped against the target's normal."""
+    normals = _face_normals(positions, faces)
     area = np.linalg.norm(normals, axis=1)
-    face, _, _ = locate_on_surface(positions[faces].mean(axis=1), target)
-    T = target.vertices[target.faces[face]]
-    up = np.cross(T[:, 1] - T[:, 0], T[:, 2] - T[:, 0])
+    up = _target_normals_under(positions, faces, target)
     return (area <= 0.01 * max(float(area.mean()), 1e-300)) | (np.einsum("ij,ij->i", normals, up) <= 0)
 
 
@@ -138,7 +147,7 @@ def wrap(
 
 def _onto(P: np.ndarray, faces: np.ndarray, locator, target: TriMesh) -> np.ndarray:
     """``P`` projected onto the target surface, each vertex onto a face that faces like the vertex's own."""
-    face_normals = np.cross(P[faces[:, 1]] - P[faces[:, 0]], P[faces[:, 2]] - P[faces[:, 0]])
+    face_normals = _face_normals(P, faces)
     normals = np.zeros_like(P)
     for corner in range(3):
         np.add.at(normals, faces[:, corner], face_normals)
@@ -168,19 +177,14 @@ def wrap_defects(wrapped: TriMesh, target: TriMesh, rest: TriMesh | None = None)
         face's centroid can lie on the other side, so a face flagged there may be sound and a face on the wrong
         side of the fold may be missed (``docs/matching.md``).
     """
-    from .tetrahedralize import locate_on_surface
-
     V, F = wrapped.vertices, wrapped.faces
-    normals = np.cross(V[F[:, 1]] - V[F[:, 0]], V[F[:, 2]] - V[F[:, 0]])
-    face, _, _ = locate_on_surface(V[F].mean(axis=1), target)
-    T = target.vertices[target.faces[face]]
-    flipped = np.einsum("ij,ij->i", normals, np.cross(T[:, 1] - T[:, 0], T[:, 2] - T[:, 0])) <= 0
+    normals = _face_normals(V, F)
+    flipped = np.einsum("ij,ij->i", normals, _target_normals_under(V, F, target)) <= 0
     if rest is None:
         return flipped
     if rest.faces.shape != F.shape or not np.array_equal(rest.faces, F):
         raise VolFMapsError("wrap_defects: rest must be the surface that was wrapped (the same faces)")
-    R = rest.vertices
-    rest_area = np.linalg.norm(np.cross(R[F[:, 1]] - R[F[:, 0]], R[F[:, 2]] - R[F[:, 0]]), axis=1)
+    rest_area = np.linalg.norm(_face_normals(rest.vertices, F), axis=1)
     rest_area *= target.area / max(rest.area, 1e-300)
     judged = rest_area > 1e-12 * max(float(rest_area.max(initial=0.0)), 1e-300)  # degenerate on the source already
     return judged & (flipped | (np.linalg.norm(normals, axis=1) < COLLAPSED_SHARE * rest_area))
@@ -211,11 +215,9 @@ def wrap_quality(wrapped: TriMesh, target: TriMesh, reference_normals: np.ndarra
     _, _, dist = locate_on_surface(wrapped.vertices, target)
     pairs, _ = cKDTree(wrapped.vertices).query(wrapped.vertices, k=2)
     V, F = wrapped.vertices, wrapped.faces
-    normals = np.cross(V[F[:, 1]] - V[F[:, 0]], V[F[:, 2]] - V[F[:, 0]])
+    normals = _face_normals(V, F)
     if reference_normals is None:
-        face, _, _ = locate_on_surface(V[F].mean(axis=1), target)
-        T = target.vertices[target.faces[face]]
-        reference_normals = np.cross(T[:, 1] - T[:, 0], T[:, 2] - T[:, 0])
+        reference_normals = _target_normals_under(V, F, target)
     flipped = np.einsum("ij,ij->i", normals, reference_normals) <= 0
     return {"max_surface_distance": float(dist.max()) / diag, "min_vertex_distance": float(pairs[:, 1].min()) / diag,
             "flipped_faces": float(flipped.mean())}
