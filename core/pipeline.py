@@ -48,6 +48,7 @@ from .placement import (
 from .pointmap import farthest_point_sampling, fmap_to_pointmap, pointmap_to_fmap, sample_cell_masses
 from .precise import SurfacePoints, vertex_to_point_map
 from .progress import CancelFlag, ProgressCallback, Reporter, _is_cancelled
+from .registration import register_smooth
 from .spectral_metrics import fmap_laplacian_commutativity, fmap_orthogonality
 from .symmetry import rigid_symmetries
 from .tetrahedralize import (
@@ -163,14 +164,28 @@ class MatchOptions:
         4 to 2 (all on the 16 x 4 x 4 bar) and none got worse by more than 0.011. Shapes without such a
         symmetry (bodies, animals, fTetWild's meshes; a mirror image is not a rotation) get no twin and pay only
         the search (``docs/matching.md``).
-    initial_map : {"descriptors", "spatial", "volume"}
+    registered_start : bool
+        With ``multi_start`` on surfaces (``space="surface"``): one more candidate from where the shapes lie, the
+        source deformed smoothly onto the target (``initial_map="registered"``, :func:`core.registration.
+        register_smooth`), ranked with the others by the same rule, and kept over a better-scoring one when the
+        deformed source reproduces the target vertex for vertex (:data:`REGISTRATION_EXACT_RESIDUAL`) and scores
+        within :data:`REGISTRATION_SCORE_MARGIN` of it (default True; about 1.5 s at FAUST size). A smooth
+        stretch is not the most isometric map, so the intrinsic candidates miss it: on the cactus stretched by
+        +-20-35% the volume map went from 0.063-0.092 x cbrt(volume) to 0.031-0.033, on two bent square bars from
+        0.117 and 0.171 to 0.013 and 0.000, on 12 procedural creatures with lengthened or widened parts the summed
+        error from 0.435 to 0.260, and cat -> lion from 0.053 to 0.040; on shapes posed differently (FAUST, TOSCA)
+        it scores poorly and is not kept (``docs/matching.md``).
+    initial_map : {"descriptors", "spatial", "volume", "registered"}
         How the initial map is estimated: from the descriptor and commutativity energies (default, the paper's),
         or, ``"spatial"``, from the nearest neighbours in space of the two shapes centred and scaled to the same
         RMS radius (no rotation: the shapes are taken as placed alike, as in a scene), or, ``"volume"`` (with
         ``space="surface"``), from the volumetric map (descriptors, energies and ZoomOut on the volume LBO; the
         paper's Alg. 3 reads it on the boundary), started at ``k_init`` and fitted in the surface basis at
         ``k_final`` (no ZoomOut on the surface after it). Surfaces are tetrahedralised for it; with
-        ``space="volume"`` it is the descriptor start.
+        ``space="volume"`` it is the descriptor start. ``"registered"`` (with ``space="surface"``): the maps of
+        the source deformed smoothly onto the target where they lie (:func:`core.registration.register_smooth`),
+        fitted at ``k_final``, with no ZoomOut after them (it would pull a stretched map back to the most
+        isometric one).
     transfer_volume : bool
         Also place the source tet mesh in the target.
     placement : {"auto", "boundary", "alg1"}
@@ -280,6 +295,7 @@ class MatchOptions:
     spatial_start: bool = True
     volume_start: bool = True
     symmetric_starts: bool = True
+    registered_start: bool = True
     initial_map: str = "descriptors"
     transfer_volume: bool = True
     placement: str = "auto"
@@ -319,7 +335,7 @@ class MatchOptions:
             "zoomout": ("full", "fast", "none"),
             "mass": ("lumped", "consistent"),
             "placement": ("auto", "boundary", "alg1"),
-            "initial_map": ("descriptors", "spatial", "volume"),
+            "initial_map": ("descriptors", "spatial", "volume", "registered"),
         }
         for name, allowed in choices.items():
             if not isinstance(getattr(self, name), str) or getattr(self, name) not in allowed:
@@ -357,7 +373,8 @@ class MatchOptions:
         if wv is not None and (isinstance(wv, bool) or not isinstance(wv, (int, np.integer)) or wv < 100):
             raise VolFMapsError(f"options.working_vertices must be None or an integer >= 100, got {wv!r}")
         for name in ("transfer_volume", "untangle", "retry_mirrored", "multi_start", "spatial_start",
-                     "volume_start", "symmetric_starts", "child_processes", "full_coverage", "fit_map_size"):
+                     "volume_start", "symmetric_starts", "registered_start", "child_processes", "full_coverage",
+                     "fit_map_size"):
             if not isinstance(getattr(self, name), (bool, np.bool_)):
                 raise VolFMapsError(f"options.{name} must be True or False, got {getattr(self, name)!r}")
         lw = self.landmark_weight
@@ -808,6 +825,8 @@ def _refine_one_to_one(result: MatchResult, options: MatchOptions, report: Repor
         skip = "bijective_iterations=0"
     elif options.correspondence == "identity":
         skip = "identity correspondence (already exact)"
+    elif options.initial_map == "registered":
+        skip = "the registered map is kept as it is (the rounds' spectral costs pull a stretch back to an isometry)"
     elif options.space != "surface":
         skip = "volumetric correspondence (space='volume')"
     elif len(np.unique(result.surface_map)) < ONE_TO_ONE_MIN_USED * min(s.n_vertices for s in surfaces):
@@ -932,6 +951,18 @@ def selection_score(result: MatchResult) -> float:
     return float(np.nan_to_num(score, nan=np.inf))
 
 
+#: A registered candidate whose deformed source lies this close to the target's vertices (mean distance both ways,
+#: in mean target edge lengths) reproduces the target vertex for vertex: same-tet pairs deformed smoothly 0.03-0.21,
+#: the shared surface pairs, meshed or posed differently, 0.52-0.81 (``docs/matching.md``).
+REGISTRATION_EXACT_RESIDUAL = 0.25
+#: Maps this close to the registered one (mean distance between the source points they pick, in mean source edge
+#: lengths) agree with it: on same-tet pairs, accurate candidates lay 0.01-0.40 from it, wrong ones 0.51 and more.
+REGISTRATION_AGREEMENT = 0.5
+#: Where the best candidate disagrees with an exact registration, the best agreeing one is kept if its score is at
+#: most this times the best: a stretched truth scores up to 1.17x the best candidate (a stretch is not the most
+#: isometric map), registered maps that undid a twist 1.48x or more.
+REGISTRATION_SCORE_MARGIN = 1.3
+
 #: Size of the initial map each :attr:`MatchOptions.symmetric_starts` twin is refined from.
 SYMMETRIC_START_SIZE = 20
 
@@ -1022,6 +1053,9 @@ def _estimate(source, target, options: MatchOptions, automatic_size: bool, repor
     if len(sizes) > 1 and options.spatial_start and options.initial_map == "descriptors":
         starts.append(replace(options, k_init=max(2, min(SPATIAL_START_SIZE, options.k_final, options.n_eigen)),
                               initial_map="spatial"))
+    if len(sizes) > 1 and options.registered_start and options.initial_map == "descriptors" \
+            and options.space == "surface":
+        starts.append(replace(options, initial_map="registered"))
     if len(sizes) > 1 and options.volume_start and options.initial_map == "descriptors" \
             and options.space == "surface" and isinstance(source, TetMesh):
         starts += [replace(options, k_init=max(2, min(k, options.k_final, options.n_eigen)), initial_map="volume")
@@ -1041,7 +1075,8 @@ def _estimate(source, target, options: MatchOptions, automatic_size: bool, repor
         candidates += [(o, r) for o, r, _ in twins]
         names += [name for _, _, name in twins]
         scores += [selection_score(r) for _, r, _ in twins]
-    best = min(range(len(candidates)), key=rank)
+    best = _prefer_registration(names, [r for _, r in candidates], scores, min(range(len(candidates)), key=rank),
+                                lambda i: share(candidates[i][1]) > MIRRORED_SHARE)
     options, first = candidates[best]
     if len(candidates) > 1:
         first.diagnostics["initial_map_selection"] = {
@@ -1082,6 +1117,32 @@ def _estimate(source, target, options: MatchOptions, automatic_size: bool, repor
     return kept, kept_options
 
 
+def _prefer_registration(names: list, results: list, scores: list, best: int, mirrored) -> int:
+    """The kept candidate's index: ``best``, or, where the source deformed smoothly reproduces the target vertex for
+    vertex (the registered candidate's ``registration_residual`` at most :data:`REGISTRATION_EXACT_RESIDUAL`,
+    :attr:`MatchOptions.registered_start`) and ``best`` disagrees with it (its map more than
+    :data:`REGISTRATION_AGREEMENT` mean edge lengths away), the best-scoring candidate that agrees with it (the
+    registered one included) if it scores within :data:`REGISTRATION_SCORE_MARGIN` of ``best``."""
+    if "registered" not in names or names[best] == "registered":
+        return best
+    i = names.index("registered")
+    if not results[i].diagnostics.get("registration_residual", np.inf) <= REGISTRATION_EXACT_RESIDUAL or mirrored(i):
+        return best
+    surface = results[i].source_surface
+    edge = _mean_edge_length(surface)
+
+    def apart(j: int) -> float:
+        m = results[j].surface_map
+        return float(np.linalg.norm(surface.vertices[m] - surface.vertices[results[i].surface_map], axis=1).mean()
+                     ) / max(edge, 1e-300)
+
+    if apart(best) <= REGISTRATION_AGREEMENT:
+        return best
+    agreeing = [j for j in range(len(results)) if j == i or (not mirrored(j) and apart(j) <= REGISTRATION_AGREEMENT)]
+    choice = min(agreeing, key=lambda j: scores[j])
+    return choice if scores[choice] <= REGISTRATION_SCORE_MARGIN * scores[best] else best
+
+
 def _symmetric_twins(candidates: list, once) -> list:
     """:attr:`MatchOptions.symmetric_starts`: for each candidate, its twin under the source's rigid symmetries
     (:func:`core.symmetry.rigid_symmetries`) that lies nearest to the spatial map, refined from
@@ -1115,6 +1176,8 @@ def _symmetric_twins(candidates: list, once) -> list:
 def _start_name(options: MatchOptions) -> str:
     """A candidate's key in ``diagnostics["initial_map_selection"]``: its size, and how it started unless from
     descriptors (``"20"``, ``"20 spatial"``, ``"10 volume"``)."""
+    if options.initial_map == "registered":
+        return "registered"
     return str(options.k_init) + ("" if options.initial_map == "descriptors" else f" {options.initial_map}")
 
 
@@ -1241,7 +1304,14 @@ def _match_once(
     # a known identity needs no estimate: the exact map at the final size, no ZoomOut from a small one
     # and the volume's map is fitted at the final size: ZoomOut on the surface moved it away (bars: 0.0003 -> 0.05)
     from_volume = options.initial_map == "volume" and options.space == "surface" and start_map is None
-    k0 = k_final if options.correspondence == "identity" or from_volume else options.k_init
+    registered = None
+    if options.initial_map == "registered" and options.space == "surface" and start_map is None:
+        # the registration's own maps are the result: ZoomOut would pull them to the most isometric map
+        registered = register_smooth(surfaces[0], surfaces[1], on_surface(0, lbos[0].functions), lbos[0].evals,
+                                     progress=report.sub(0.72, 0.75), cancel=report.cancel)
+        start_map = registered.surface_map
+    k0 = k_final if options.correspondence == "identity" or from_volume or registered is not None \
+        else options.k_init
     if start_map is not None:
         C0 = _fit_surface_map(start_map, bases, surfaces, on_surface, k0)
     elif options.correspondence == "identity" and identity_on is domains:
@@ -1304,13 +1374,22 @@ def _match_once(
     report(0.9, "point maps")
     phi = [b.functions[:, :k_final] for b in bases]
     surface_feats = [None if f is None else on_surface(i, f) for i, f in enumerate(feats)]
-    if full_map is not None and options.space == "surface" and all(e is None for e in embeddings):
-        surface_map = full_map  # ZoomOut's last search was this one: the same functions on the same vertices
+    if registered is not None:
+        surface_map, source_surface_map = registered.surface_map, registered.source_surface_map
+        if shared_mesh(surfaces[0], surfaces[1]):  # one mesh: one-to-one where the deformed source lies
+            from .bijective import inverse_map, nearby_assignment
+
+            surface_map = nearby_assignment(surfaces[1].vertices, registered.positions, FULL_COVERAGE_BLOCK)
+            source_surface_map = inverse_map(surface_map, surfaces[0].n_vertices, source_surface_map)
     else:
-        surface_map = fmap_to_pointmap(C, on_surface(0, phi[0]), on_surface(1, phi[1]), report, *surface_feats)
-    # the other direction, for retopology: C_21 ~ C^T for a near-orthogonal map
-    source_surface_map = fmap_to_pointmap(C.T, on_surface(1, phi[1]), on_surface(0, phi[0]), report,
-                                          *surface_feats[::-1])
+        if full_map is not None and options.space == "surface" and all(e is None for e in embeddings):
+            surface_map = full_map  # ZoomOut's last search was this one: the same functions on the same vertices
+        else:
+            surface_map = fmap_to_pointmap(C, on_surface(0, phi[0]), on_surface(1, phi[1]), report,
+                                           *surface_feats)
+        # the other direction, for retopology: C_21 ~ C^T for a near-orthogonal map
+        source_surface_map = fmap_to_pointmap(C.T, on_surface(1, phi[1]), on_surface(0, phi[0]), report,
+                                              *surface_feats[::-1])
     volume_map = None
     if options.space == "volume":
         volume_map = full_map if full_map is not None else fmap_to_pointmap(C, phi[0], phi[1], report, *feats)
@@ -1350,6 +1429,8 @@ def _match_once(
         ),
         options=options.to_dict(),
     )
+    if registered is not None:
+        diagnostics["registration_residual"] = registered.residual
     report(1.0, "match done")
     return MatchResult(
         surface_map=surface_map,

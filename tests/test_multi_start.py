@@ -40,19 +40,19 @@ def test_fibonacci_sphere_is_a_closed_outward_sphere():
 
 
 def test_the_kept_initial_map_is_the_most_self_consistent_and_fixes_a_widened_body(source):
-    """Body 1.6 x as wide: measured 0.0226 (kept the spatial start; 0.0286 from the 10 x 10 one without it); a
-    40 x 40 start with the mirrored retry, 0.053."""
+    """Body 1.6 x as wide: measured 0.0097 (kept the registered start, the source deformed onto the target where it
+    lies; 0.0226 with the spatial start before it, 0.0286 from the 10 x 10 one without either); a 40 x 40 start
+    with the mirrored retry, 0.053."""
     target, truth = _target(source, torso_width=1.6)
     cache: dict = {}
     best = match(source[0], target, MatchOptions(transfer_volume=False), cache=cache)
     selection = best.diagnostics["initial_map_selection"]
-    starts = {k: (int(k.split()[0]), "spatial" if k.endswith(" spatial") else "descriptors") for k in selection}
-    assert sorted(k for k, how in starts.values() if how == "descriptors") == sorted(MULTI_START_SIZES)
-    assert "20 spatial" in selection and len(selection) == len(MULTI_START_SIZES) + 1
+    assert sorted(int(k) for k in selection if k.isdigit()) == sorted(MULTI_START_SIZES)
+    assert "20 spatial" in selection and "registered" in selection and len(selection) == len(MULTI_START_SIZES) + 2
     unmirrored = {k: v["laplacian_commutativity"] * v["cycle_distance"] for k, v in selection.items()
                   if v["orientation_reversed"] <= metrics.MIRRORED_SHARE}
-    kept = best.diagnostics["options"]
-    assert (kept["k_init"], kept["initial_map"]) == starts[min(unmirrored, key=unmirrored.get)]
+    # meshed differently, the registration does not reproduce the target vertex for vertex: the plain rule decides
+    assert best.diagnostics["initial_map_kept"] == min(unmirrored, key=unmirrored.get)
     timings = best.diagnostics["timings"]  # the wall time of all candidates encloses the kept one's stages
     assert timings["all_candidates"] >= timings["eigenbasis"] + timings["initial_map"] + timings["zoomout"]
     single = match(source[0], target, MatchOptions(transfer_volume=False, multi_start=False), cache=cache)
@@ -62,11 +62,12 @@ def test_the_kept_initial_map_is_the_most_self_consistent_and_fixes_a_widened_bo
 
 def test_eight_landmarks_fix_a_pair_the_automatic_match_gets_wrong(source):
     """Legs 2.0 x as long: automatic from the descriptors measured 0.162 (0.190 with the orientation term 0.01),
-    8 landmarks 0.066. (The spatial start, on by default, gets 0.086 here: the procedural pair shares one frame, so
-    it is off to stand for shapes placed differently.)"""
+    8 landmarks 0.066. (The spatial and registered starts, on by default, read where the shapes lie: the procedural
+    pair shares one frame, so they are off to stand for shapes placed differently.)"""
     target, truth = _target(source, limb_length=2.0)
     cache: dict = {}
-    auto = match(source[0], target, MatchOptions(transfer_volume=False, spatial_start=False), cache=cache)
+    auto = match(source[0], target, MatchOptions(transfer_volume=False, spatial_start=False, registered_start=False),
+                 cache=cache)
     clicked = farthest_point_sampling(target.vertices, 8)
     landmarks = np.column_stack([truth[clicked], clicked])
     fixed = match(source[0], target, MatchOptions(transfer_volume=False, correspondence="landmarks",

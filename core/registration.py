@@ -1,0 +1,175 @@
+"""Non-rigid registration of two shapes that lie where they are: the source deformed smoothly onto the target.
+
+Two inputs that overlap in space (a tet mesh and the same mesh deformed smoothly, a sculpt and its revision) carry
+evidence the intrinsic candidates ignore: where they lie. :func:`register_smooth` centres both surfaces, scales
+them to the same RMS radius, and fits a displacement of the source's vertices that is a combination of its first
+Laplace-Beltrami eigenfunctions (smooth by construction), coarse to fine: with the first 3 eigenfunctions, then 6,
+10, ... up to ``max(schedule)``, each step a few ICP iterations of a linear least-squares fit of the closest points
+in both directions (pairs whose normals disagree left out) with a penalty on each coefficient proportional to its
+eigenvalue. This is the deformation model of Smooth Shells (Eisenberger, Lähner and Cremers 2020) without the
+spectral coordinates: the intrinsic candidates already cover those. Each step is a (k, k) solve; the searches are
+k-d tree queries, so a few thousand vertices take about a second.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+import scipy.sparse as sp
+from scipy.spatial import cKDTree
+
+from .mesh import TriMesh
+from .pointmap import farthest_point_sampling
+from .progress import CancelFlag, ProgressCallback, Reporter
+
+__all__ = ["Registration", "register_smooth", "REGISTRATION_SCHEDULE"]
+
+#: Numbers of eigenfunctions the displacement is fitted with, coarse to fine.
+REGISTRATION_SCHEDULE = (3, 6, 10, 15, 20, 30, 40, 60, 80)
+#: ICP iterations at each size.
+REGISTRATION_ITERATIONS = 20
+#: Weight of the smoothness penalty (per source vertex, against the closest-point terms).
+REGISTRATION_SMOOTHNESS = 1e-4
+#: Closest-point pairs whose unit normals have a smaller dot product are left out of the fit.
+NORMAL_AGREEMENT = 0.3
+#: Closest points searched for one whose normal agrees.
+NORMAL_CANDIDATES = 4
+#: Vertices of each shape (farthest-point samples) the fit reads.
+REGISTRATION_SAMPLES = 2000
+#: An ICP iteration that moves no sample by more than this (RMS radius 1) ends its size's iterations.
+SETTLED = 1e-4
+
+
+@dataclass(frozen=True)
+class Registration:
+    """A smooth deformation of the source onto the target.
+
+    Attributes
+    ----------
+    positions : (n_source, 3) float ndarray
+        The deformed source vertices, in the target's coordinates.
+    surface_map : (n_target,) int ndarray
+        For each target vertex the nearest deformed source vertex.
+    source_surface_map : (n_source,) int ndarray
+        For each source vertex the target vertex nearest its deformed position.
+    residual : float
+        Mean distance between the deformed source and the target vertices (both ways), in mean target edge lengths:
+        about 0.5 or less where the deformation fits the target closely.
+    """
+
+    positions: np.ndarray
+    surface_map: np.ndarray
+    source_surface_map: np.ndarray
+    residual: float
+
+
+def _normalised(points: np.ndarray) -> tuple[np.ndarray, np.ndarray, float]:
+    centre = points.mean(axis=0)
+    centred = points - centre
+    radius = float(np.sqrt(np.mean(np.einsum("ij,ij->i", centred, centred))))
+    radius = radius if radius > 0 else 1.0
+    return centred / radius, centre, radius
+
+
+def _normal_operator(faces: np.ndarray, n: int) -> sp.csr_matrix:
+    """(n, f) sparse sum of each vertex's face normals."""
+    nf = len(faces)
+    return sp.csr_matrix((np.ones(3 * nf), (faces.ravel(), np.repeat(np.arange(nf), 3))), shape=(n, nf))
+
+
+def _vertex_normals(vertices: np.ndarray, faces: np.ndarray, operator: sp.csr_matrix) -> np.ndarray:
+    """(n, 3) unit area-weighted vertex normals."""
+    corner = vertices[faces[:, 0]]
+    face_normals = np.cross(vertices[faces[:, 1]] - corner, vertices[faces[:, 2]] - corner)
+    normals = operator @ face_normals
+    return normals / np.maximum(np.linalg.norm(normals, axis=1, keepdims=True), 1e-300)
+
+
+def _agreeing_nearest(tree: cKDTree, points: np.ndarray, normals: np.ndarray, tree_normals: np.ndarray,
+                      ) -> tuple[np.ndarray, np.ndarray]:
+    """For each point the nearest tree point whose normal agrees with its own, and whether one did (float 0/1)."""
+    k = min(NORMAL_CANDIDATES, tree.n)
+    _, near = tree.query(points, k=k)
+    near = near.reshape(len(points), k)
+    agree = np.einsum("ikd,id->ik", tree_normals[near], normals) > NORMAL_AGREEMENT
+    first = np.where(agree.any(axis=1), agree.argmax(axis=1), 0)
+    return near[np.arange(len(points)), first], agree.any(axis=1).astype(np.float64)
+
+
+def register_smooth(
+    source: TriMesh,
+    target: TriMesh,
+    eigenfunctions: np.ndarray,
+    eigenvalues: np.ndarray,
+    *,
+    schedule: tuple[int, ...] = REGISTRATION_SCHEDULE,
+    iterations: int = REGISTRATION_ITERATIONS,
+    smoothness: float = REGISTRATION_SMOOTHNESS,
+    progress: ProgressCallback | None = None,
+    cancel: CancelFlag = None,
+) -> Registration:
+    """The source surface deformed smoothly onto the target surface where they lie (no rigid motion searched).
+
+    Parameters
+    ----------
+    source, target : TriMesh
+    eigenfunctions : (n_source, k) float ndarray
+        The source's Laplace-Beltrami eigenfunctions, ascending (the constant first).
+    eigenvalues : (k,) float ndarray
+    schedule : tuple of int
+        Numbers of eigenfunctions fitted in turn (capped at ``k``).
+    iterations : int
+        ICP iterations per size.
+    smoothness : float
+        Weight of the penalty on each coefficient, times its eigenvalue over the largest one in use.
+    progress, cancel
+        See :mod:`core.progress`.
+
+    Returns
+    -------
+    Registration
+    """
+    report = Reporter(progress, cancel)
+    X, _, _ = _normalised(np.asarray(source.vertices, dtype=np.float64))
+    Y, centre, radius = _normalised(np.asarray(target.vertices, dtype=np.float64))
+    phi = np.asarray(eigenfunctions, dtype=np.float64)
+    evals = np.maximum(np.asarray(eigenvalues, dtype=np.float64), 0.0)
+    sizes = sorted({min(int(k), phi.shape[1]) for k in schedule if int(k) >= 1}) or [1]
+    # the fit reads samples of both shapes; the final maps use every vertex
+    source_samples = np.sort(farthest_point_sampling(X, REGISTRATION_SAMPLES))
+    target_samples = np.sort(farthest_point_sampling(Y, REGISTRATION_SAMPLES))
+    source_normals_of = _normal_operator(source.faces, len(X))
+    target_normals = _vertex_normals(Y, target.faces, _normal_operator(target.faces, len(Y)))[target_samples]
+    Xs, Ys = X[source_samples], Y[target_samples]
+    target_tree = cKDTree(Ys)
+    coefficients = np.zeros((phi.shape[1], 3))
+    mu = float(smoothness) * len(Xs)
+    for step, k in enumerate(sizes):
+        basis = phi[source_samples, :k]
+        # a floor keeps coefficients no sample constrains at zero (an unsampled loose part's constant, say)
+        penalty = mu * np.diag(np.maximum(evals[:k] / max(float(evals[k - 1]), 1e-12), 1e-3))
+        for _ in range(int(iterations)):
+            report.check()
+            P = X + phi[:, :k] @ coefficients[:k]  # every vertex: the normals need the whole mesh
+            normals = _vertex_normals(P, source.faces, source_normals_of)[source_samples]
+            P = P[source_samples]
+            forward, w_forward = _agreeing_nearest(target_tree, P, normals, target_normals)
+            backward, w_backward = _agreeing_nearest(cKDTree(P), Ys, target_normals, normals)
+            back = basis[backward]
+            system = basis.T @ (w_forward[:, None] * basis) + back.T @ (w_backward[:, None] * back) + penalty
+            rhs = basis.T @ (w_forward[:, None] * (Ys[forward] - Xs)) \
+                + back.T @ (w_backward[:, None] * (Ys - Xs[backward]))
+            previous = coefficients[:k].copy()
+            coefficients[:k] = np.linalg.solve(system, rhs)
+            if np.abs(phi[source_samples, :k] @ (coefficients[:k] - previous)).max() < SETTLED:
+                break
+        report((step + 1) / len(sizes), f"registration: {k} eigenfunctions")
+    P = X + phi[:, :sizes[-1]] @ coefficients[:sizes[-1]]
+    to_source, surface_map = cKDTree(P).query(Y)
+    to_target, source_surface_map = cKDTree(Y).query(P)
+    edges = target.edges()
+    edge = float(np.linalg.norm(Y[edges[:, 0]] - Y[edges[:, 1]], axis=1).mean()) if len(edges) else 1.0
+    residual = 0.5 * (float(to_source.mean()) + float(to_target.mean())) / max(edge, 1e-300)
+    return Registration(P * radius + centre, surface_map.astype(np.int64), source_surface_map.astype(np.int64),
+                        residual)

@@ -1,0 +1,83 @@
+"""The registered candidate: the source deformed smoothly onto the target where it lies (core.registration)."""
+
+import numpy as np
+import pytest
+
+from core import MatchOptions, TriMesh, eigen_basis, match
+from core.errors import VolFMapsError
+from core.experiments import _unit
+from core.registration import register_smooth
+from core.shapes import icosphere, twisted_bar
+
+
+def _stretched(vertices: np.ndarray) -> np.ndarray:
+    """A smooth, non-isometric deformation: x stretched by 1.3, a bump, z squeezed."""
+    x, y, z = vertices.T
+    return np.column_stack([1.3 * x, y + 0.15 * np.sin(2.0 * x), 0.8 * z + 0.1 * x * y])
+
+
+def test_registration_recovers_a_smooth_stretch_of_a_sphere_wherever_it_is_placed():
+    """A featureless sphere is the hard case (nothing stops the fit from sliding along the surface): the map lands
+    within an edge length of the truth (measured 0.72 of the mean edge), the deformed source on the target, the
+    residual below the rule's threshold (0.20), and the result does not depend on where the target is placed."""
+    from core.pipeline import REGISTRATION_EXACT_RESIDUAL
+
+    sphere = icosphere(4)  # 2,562 vertices: more than the fit's samples, so the final maps read every vertex
+    basis = eigen_basis(sphere, 81)
+    edges = sphere.edges()
+    edge = np.linalg.norm(sphere.vertices[edges[:, 0]] - sphere.vertices[edges[:, 1]], axis=1).mean()
+    moved = _stretched(sphere.vertices)
+    maps = []
+    for scale, shift in ((1.0, 0.0), (2.5, np.array([10.0, -3.0, 1.0]))):
+        target = TriMesh(scale * moved + shift, sphere.faces)
+        reg = register_smooth(sphere, target, basis.functions, basis.evals)
+        for m in (reg.surface_map, reg.source_surface_map):
+            assert np.linalg.norm(sphere.vertices[m] - sphere.vertices, axis=1).mean() < edge
+        assert reg.residual < REGISTRATION_EXACT_RESIDUAL
+        assert np.linalg.norm(reg.positions - target.vertices, axis=1).mean() / scale < 0.1  # measured 0.058
+        maps.append(reg.surface_map)
+    np.testing.assert_array_equal(maps[0], maps[1])
+
+
+def test_registration_of_two_different_shapes_does_not_look_exact():
+    """A sphere onto a cube with other vertices: a smooth deformation can lie near it, not on its vertices."""
+    sphere = icosphere(3)
+    basis = eigen_basis(sphere, 41)
+    cube = icosphere(2)
+    cube = TriMesh(cube.vertices / np.abs(cube.vertices).max(axis=1, keepdims=True), cube.faces)
+    reg = register_smooth(sphere, cube, basis.functions, basis.evals)
+    assert reg.residual > 0.25  # REGISTRATION_EXACT_RESIDUAL: never the exact case
+
+
+def _volume_error(rest, result) -> float:
+    return float(np.linalg.norm(rest.vertices[result.volume_map] - rest.vertices, axis=1).mean())
+
+
+def test_the_registered_candidate_matches_a_bent_square_bar_no_intrinsic_candidate_gets():
+    """The 16 x 4 x 4 bar twisted by 1 rad and bent by 60 degrees (same tets, the truth the identity): every intrinsic
+    candidate and their symmetric twins stay 0.17 x cbrt(volume) off (session 26); the registered one is kept by the
+    rule and lands within 0.05 (docs/matching.md)."""
+    rest, bent = (_unit(m) for m in twisted_bar((16, 4, 4), twist=1.0, bend=np.pi / 3))
+    cache: dict = {}
+    default = match(rest, bent, cache=cache)
+    assert default.diagnostics["initial_map_kept"] == "registered"
+    assert default.diagnostics["flipped_tets"] == 0
+    without = match(rest, bent, MatchOptions(registered_start=False), cache=cache)
+    assert "registered" not in without.diagnostics["initial_map_selection"]
+    assert _volume_error(rest, default) < 0.05 < 0.1 < _volume_error(rest, without)
+
+
+def test_a_registration_that_undid_a_twist_is_not_kept():
+    """Twisted by a quarter turn, the square bar lies on itself: the registration fits it closely with the twist
+    undone (0.25 off), but scores twice the best candidate, which is exact."""
+    rest, twisted = (_unit(m) for m in twisted_bar((16, 4, 4), twist=np.pi / 2))
+    result = match(rest, twisted)
+    selection = result.diagnostics["initial_map_selection"]
+    assert "registered" in selection and result.diagnostics["initial_map_kept"] != "registered"
+    assert selection["registered"]["score"] > 1.3 * min(v["score"] for v in selection.values())
+    assert _volume_error(rest, result) < 0.01
+
+
+def test_registered_start_must_be_a_bool():
+    with pytest.raises(VolFMapsError, match="registered_start"):
+        MatchOptions(registered_start="yes").validated()
