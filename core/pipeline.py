@@ -48,7 +48,7 @@ from .placement import (
 from .pointmap import farthest_point_sampling, fmap_to_pointmap, pointmap_to_fmap, sample_cell_masses
 from .precise import SurfacePoints, vertex_to_point_map
 from .progress import CancelFlag, ProgressCallback, Reporter, _is_cancelled
-from .registration import register_smooth
+from .registration import normalised, register_smooth
 from .spectral_metrics import fmap_laplacian_commutativity, fmap_orthogonality
 from .symmetry import rigid_symmetries
 from .tetrahedralize import (
@@ -983,12 +983,8 @@ def spatial_nearest(source_points: np.ndarray, target_points: np.ndarray) -> np.
     -------
     (n2,) int64 ndarray
     """
-    def normalised(points: np.ndarray) -> np.ndarray:
-        centred = np.asarray(points, dtype=np.float64) - np.mean(points, axis=0)
-        radius = float(np.sqrt(np.mean(np.einsum("ij,ij->i", centred, centred))))
-        return centred / (radius if radius > 0 else 1.0)
-
-    return cKDTree(normalised(source_points)).query(normalised(target_points))[1].astype(np.int64)
+    source, target = (normalised(np.asarray(p, dtype=np.float64))[0] for p in (source_points, target_points))
+    return cKDTree(source).query(target)[1].astype(np.int64)
 
 
 def _cover_source(result: MatchResult, options: MatchOptions, report: Reporter, at: float) -> None:

@@ -23,7 +23,7 @@ from .mesh import TriMesh
 from .pointmap import farthest_point_sampling
 from .progress import CancelFlag, ProgressCallback, Reporter
 
-__all__ = ["Registration", "register_smooth", "REGISTRATION_SCHEDULE"]
+__all__ = ["Registration", "normalised", "register_smooth", "REGISTRATION_SCHEDULE"]
 
 #: Numbers of eigenfunctions the displacement is fitted with, coarse to fine.
 REGISTRATION_SCHEDULE = (3, 6, 10, 15, 20, 30, 40, 60, 80)
@@ -64,7 +64,8 @@ class Registration:
     residual: float
 
 
-def _normalised(points: np.ndarray) -> tuple[np.ndarray, np.ndarray, float]:
+def normalised(points: np.ndarray) -> tuple[np.ndarray, np.ndarray, float]:
+    """``points`` (n, 3) centred and scaled to unit RMS radius, with the centre (3,) and the radius used."""
     centre = points.mean(axis=0)
     centred = points - centre
     radius = float(np.sqrt(np.mean(np.einsum("ij,ij->i", centred, centred))))
@@ -131,8 +132,8 @@ def register_smooth(
     Registration
     """
     report = Reporter(progress, cancel)
-    X, _, _ = _normalised(np.asarray(source.vertices, dtype=np.float64))
-    Y, centre, radius = _normalised(np.asarray(target.vertices, dtype=np.float64))
+    X, _, _ = normalised(np.asarray(source.vertices, dtype=np.float64))
+    Y, centre, radius = normalised(np.asarray(target.vertices, dtype=np.float64))
     phi = np.asarray(eigenfunctions, dtype=np.float64)
     evals = np.maximum(np.asarray(eigenvalues, dtype=np.float64), 0.0)
     sizes = sorted({min(int(k), phi.shape[1]) for k in schedule if int(k) >= 1}) or [1]
