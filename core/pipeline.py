@@ -169,7 +169,7 @@ class MatchOptions:
         source deformed smoothly onto the target (``initial_map="registered"``, :func:`core.registration.
         register_smooth`), ranked with the others by the same rule, and kept over a better-scoring one when the
         deformed source reproduces the target vertex for vertex (:data:`REGISTRATION_EXACT_RESIDUAL`) and scores
-        within :data:`REGISTRATION_SCORE_MARGIN` of it (default True; about 1.5 s at FAUST size). A smooth
+        within :data:`REGISTRATION_SCORE_MARGIN` of it (default True; 2-7 s more at FAUST size). A smooth
         stretch is not the most isometric map, so the intrinsic candidates miss it: on the cactus stretched by
         +-20-35% the volume map went from 0.063-0.092 x cbrt(volume) to 0.031-0.033, on two bent square bars from
         0.117 and 0.171 to 0.013 and 0.000, on 12 procedural creatures with lengthened or widened parts the summed
