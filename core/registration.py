@@ -19,6 +19,7 @@ import numpy as np
 import scipy.sparse as sp
 from scipy.spatial import cKDTree
 
+from .errors import VolFMapsError
 from .mesh import TriMesh
 from .pointmap import farthest_point_sampling
 from .progress import CancelFlag, ProgressCallback, Reporter
@@ -136,6 +137,9 @@ def register_smooth(
     Y, centre, radius = normalised(np.asarray(target.vertices, dtype=np.float64))
     phi = np.asarray(eigenfunctions, dtype=np.float64)
     evals = np.maximum(np.asarray(eigenvalues, dtype=np.float64), 0.0)
+    if phi.ndim != 2 or phi.shape[0] != len(X) or phi.shape[1] < 1 or evals.shape != (phi.shape[1],):
+        raise VolFMapsError(f"register_smooth needs (n_source, k) eigenfunctions with k eigenvalues for the "
+                            f"{len(X)} source vertices, got {phi.shape} and {evals.shape}")
     sizes = sorted({min(int(k), phi.shape[1]) for k in schedule if int(k) >= 1}) or [1]
     # the fit reads samples of both shapes; the final maps use every vertex
     source_samples = np.sort(farthest_point_sampling(X, REGISTRATION_SAMPLES))

@@ -78,6 +78,9 @@ def test_a_registration_that_undid_a_twist_is_not_kept():
     assert _volume_error(rest, result) < 0.01
 
 
-def test_registered_start_must_be_a_bool():
+def test_registered_start_must_be_a_bool_and_the_basis_must_fit():
     with pytest.raises(VolFMapsError, match="registered_start"):
         MatchOptions(registered_start="yes").validated()
+    sphere = icosphere(1)
+    with pytest.raises(VolFMapsError, match="eigenfunctions"):
+        register_smooth(sphere, sphere, np.ones((sphere.n_vertices - 1, 3)), np.zeros(3))
