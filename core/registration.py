@@ -167,7 +167,7 @@ def register_smooth(
                 + back.T @ (w_backward[:, None] * (Ys - Xs[backward]))
             previous = coefficients[:k].copy()
             coefficients[:k] = np.linalg.solve(system, rhs)
-            if np.abs(phi[source_samples, :k] @ (coefficients[:k] - previous)).max() < SETTLED:
+            if np.abs(basis @ (coefficients[:k] - previous)).max() < SETTLED:
                 break
         report((step + 1) / len(sizes), f"registration: {k} eigenfunctions")
     P = X + phi[:, :sizes[-1]] @ coefficients[:sizes[-1]]
