@@ -25,6 +25,7 @@ __all__ = [
     "tet_signed_volumes",
     "triangle_areas",
     "unique_rows",
+    "vertex_normals",
 ]
 
 # Faces of a positively oriented tet (0, 1, 2, 3), each listed with its outward orientation;
@@ -144,6 +145,31 @@ def triangle_areas(vertices: np.ndarray, faces: np.ndarray) -> np.ndarray:
     a = vertices[faces[:, 0]]
     n = np.cross(vertices[faces[:, 1]] - a, vertices[faces[:, 2]] - a)
     return 0.5 * np.linalg.norm(n, axis=1)
+
+
+def vertex_normals(vertices: np.ndarray, faces: np.ndarray, *, unit: bool = False) -> np.ndarray:
+    """Area-weighted vertex normals: the sum of each vertex's face normals (each twice its face's area long).
+
+    Parameters
+    ----------
+    vertices : (n, 3) float ndarray
+    faces : (m, 3) int ndarray
+    unit : bool
+        Scale each to unit length (a vertex in no face, or whose faces cancel, keeps a zero normal).
+
+    Returns
+    -------
+    (n, 3) float ndarray
+    """
+    a = vertices[faces[:, 0]]
+    face_normals = np.cross(vertices[faces[:, 1]] - a, vertices[faces[:, 2]] - a)
+    corners = faces.ravel()
+    normals = np.column_stack([
+        np.bincount(corners, weights=np.repeat(face_normals[:, c], 3), minlength=len(vertices)) for c in range(3)
+    ])
+    if unit:
+        normals /= np.maximum(np.linalg.norm(normals, axis=1, keepdims=True), 1e-300)
+    return normals
 
 
 def _max_edge_lengths(vertices: np.ndarray, cells: np.ndarray) -> np.ndarray:

@@ -10,7 +10,7 @@ import numpy as np
 from scipy.sparse.csgraph import dijkstra
 
 from .errors import VolFMapsError
-from .mesh import TetMesh, TriMesh
+from .mesh import TetMesh, TriMesh, vertex_normals
 from .operators import laplacian
 from .spectral_metrics import edge_graph, geodesic_distortion
 
@@ -206,11 +206,7 @@ def _enclosed_volume(surface: TriMesh) -> float:
 
 def _outward_vertex_normals(surface: TriMesh) -> np.ndarray:
     """(n, 3) area-weighted vertex normals, flipped when the faces wind inwards (negative volume)."""
-    v, f = surface.vertices, surface.faces
-    face_normals = np.cross(v[f[:, 1]] - v[f[:, 0]], v[f[:, 2]] - v[f[:, 0]])
-    normals = np.column_stack([
-        np.bincount(f.ravel(), weights=np.repeat(face_normals[:, c], 3), minlength=len(v)) for c in range(3)
-    ])
+    normals = vertex_normals(surface.vertices, surface.faces)
     return -normals if _enclosed_volume(surface) < 0 else normals
 
 

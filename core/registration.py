@@ -16,11 +16,10 @@ from __future__ import annotations
 from dataclasses import dataclass
 
 import numpy as np
-import scipy.sparse as sp
 from scipy.spatial import cKDTree
 
 from .errors import VolFMapsError
-from .mesh import TriMesh
+from .mesh import TriMesh, vertex_normals
 from .pointmap import farthest_point_sampling
 from .progress import CancelFlag, ProgressCallback, Reporter
 
@@ -72,20 +71,6 @@ def normalised(points: np.ndarray) -> tuple[np.ndarray, np.ndarray, float]:
     radius = float(np.sqrt(np.mean(np.einsum("ij,ij->i", centred, centred))))
     radius = radius if radius > 0 else 1.0
     return centred / radius, centre, radius
-
-
-def _normal_operator(faces: np.ndarray, n: int) -> sp.csr_matrix:
-    """(n, f) sparse sum of each vertex's face normals."""
-    nf = len(faces)
-    return sp.csr_matrix((np.ones(3 * nf), (faces.ravel(), np.repeat(np.arange(nf), 3))), shape=(n, nf))
-
-
-def _vertex_normals(vertices: np.ndarray, faces: np.ndarray, operator: sp.csr_matrix) -> np.ndarray:
-    """(n, 3) unit area-weighted vertex normals."""
-    corner = vertices[faces[:, 0]]
-    face_normals = np.cross(vertices[faces[:, 1]] - corner, vertices[faces[:, 2]] - corner)
-    normals = operator @ face_normals
-    return normals / np.maximum(np.linalg.norm(normals, axis=1, keepdims=True), 1e-300)
 
 
 def _agreeing_nearest(tree: cKDTree, points: np.ndarray, normals: np.ndarray, tree_normals: np.ndarray,
@@ -144,8 +129,7 @@ def register_smooth(
     # the fit reads samples of both shapes; the final maps use every vertex
     source_samples = np.sort(farthest_point_sampling(X, REGISTRATION_SAMPLES))
     target_samples = np.sort(farthest_point_sampling(Y, REGISTRATION_SAMPLES))
-    source_normals_of = _normal_operator(source.faces, len(X))
-    target_normals = _vertex_normals(Y, target.faces, _normal_operator(target.faces, len(Y)))[target_samples]
+    target_normals = vertex_normals(Y, target.faces, unit=True)[target_samples]
     Xs, Ys = X[source_samples], Y[target_samples]
     target_tree = cKDTree(Ys)
     coefficients = np.zeros((phi.shape[1], 3))
@@ -157,7 +141,7 @@ def register_smooth(
         for _ in range(int(iterations)):
             report.check()
             P = X + phi[:, :k] @ coefficients[:k]  # every vertex: the normals need the whole mesh
-            normals = _vertex_normals(P, source.faces, source_normals_of)[source_samples]
+            normals = vertex_normals(P, source.faces, unit=True)[source_samples]
             P = P[source_samples]
             forward, w_forward = _agreeing_nearest(target_tree, P, normals, target_normals)
             backward, w_backward = _agreeing_nearest(cKDTree(P), Ys, target_normals, normals)

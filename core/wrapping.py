@@ -16,7 +16,7 @@ import scipy.sparse as sp
 import scipy.sparse.linalg as spla
 
 from .errors import VolFMapsError
-from .mesh import TriMesh
+from .mesh import TriMesh, vertex_normals
 from .operators import surface_cotangent_stiffness, surface_mass
 from .placement import boundary_positions
 from .progress import CancelFlag, ProgressCallback, Reporter
@@ -147,11 +147,7 @@ def wrap(
 
 def _onto(P: np.ndarray, faces: np.ndarray, locator, target: TriMesh) -> np.ndarray:
     """``P`` projected onto the target surface, each vertex onto a face that faces like the vertex's own."""
-    face_normals = _face_normals(P, faces)
-    normals = np.zeros_like(P)
-    for corner in range(3):
-        np.add.at(normals, faces[:, corner], face_normals)
-    face, weights, _ = locator(P, normals)
+    face, weights, _ = locator(P, vertex_normals(P, faces))
     return np.einsum("mk,mkd->md", weights, target.vertices[target.faces[face]])
 
 

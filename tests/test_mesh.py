@@ -2,7 +2,7 @@ import numpy as np
 import pytest
 
 from core import MeshError, TetMesh, TriMesh
-from core.mesh import tet_signed_volumes, unique_rows
+from core.mesh import tet_signed_volumes, unique_rows, vertex_normals
 from core.shapes import ball_tet_mesh, box_tet_mesh, icosphere
 
 TET = np.array([[0, 0, 0], [1, 0, 0], [0, 1, 0], [0, 0, 1]], float)
@@ -96,3 +96,18 @@ def test_unique_rows_matches_numpy():
 
 def test_signed_volume_of_reference_tet():
     assert tet_signed_volumes(TET, np.array([[0, 1, 2, 3]]))[0] == pytest.approx(1 / 6)
+
+
+def test_vertex_normals_point_outward_and_match_a_scatter_add():
+    sphere = icosphere(3)
+    v, f = sphere.vertices, sphere.faces
+    unit = vertex_normals(v, f, unit=True)
+    # an icosphere's vertex normals are its radial directions, to the faceting's accuracy
+    assert np.einsum("ij,ij->i", unit, v / np.linalg.norm(v, axis=1, keepdims=True)).min() > 0.999
+    face_normals = np.cross(v[f[:, 1]] - v[f[:, 0]], v[f[:, 2]] - v[f[:, 0]])
+    expected = np.zeros_like(v)
+    for corner in range(3):
+        np.add.at(expected, f[:, corner], face_normals)
+    np.testing.assert_allclose(vertex_normals(v, f), expected, rtol=1e-12, atol=1e-14)
+    # a closed surface's area vectors sum to zero
+    assert np.abs(vertex_normals(v, f).sum(axis=0)).max() < 1e-12
