@@ -33,6 +33,10 @@ CASES = [
     ("cactus, smooth 0.01 (seed 4)", "cactus", "smooth", 0.01, 4),
     ("cactus, smooth 0.02 (seed 4)", "cactus", "smooth", 0.02, 4),
     ("cactus, smooth 0.03 (seed 4)", "cactus", "smooth", 0.03, 4),
+    ("box 12x5x3, smooth 0.06 (seed 5)", "box", "smooth", 0.06, 5),
+    ("cactus, bent 90 deg", "cactus", "bend", 90.0, 0),
+    ("cactus, smooth 0.04 (seed 5)", "cactus", "smooth", 0.04, 5),
+    ("octopus, smooth 0.05 (seed 5)", "octopus", "smooth", 0.05, 5),
 ]
 
 

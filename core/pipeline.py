@@ -48,7 +48,7 @@ from .placement import (
 from .pointmap import farthest_point_sampling, fmap_to_pointmap, pointmap_to_fmap, sample_cell_masses
 from .precise import SurfacePoints, vertex_to_point_map
 from .progress import CancelFlag, ProgressCallback, Reporter, _is_cancelled
-from .registration import normalised, register_smooth
+from .registration import deformation_residual, normalised, register_smooth
 from .spectral_metrics import fmap_laplacian_commutativity, fmap_orthogonality
 from .symmetry import rigid_symmetries
 from .tetrahedralize import (
@@ -167,9 +167,10 @@ class MatchOptions:
     registered_start : bool
         With ``multi_start`` on surfaces (``space="surface"``): one more candidate from where the shapes lie, the
         source deformed smoothly onto the target (``initial_map="registered"``, :func:`core.registration.
-        register_smooth`), ranked with the others by the same rule, and kept over a better-scoring one when the
-        deformed source reproduces the target vertex for vertex (:data:`REGISTRATION_EXACT_RESIDUAL`) and scores
-        within :data:`REGISTRATION_SCORE_MARGIN` of it (default True; 2-7 s more at FAUST size). A smooth
+        register_smooth`), ranked with the others by the same rule; where the deformed source reproduces the
+        target vertex for vertex (:data:`REGISTRATION_EXACT_RESIDUAL`), the candidate whose map a smooth deformation
+        of the source explains best is kept instead (:func:`core.registration.deformation_residual`; default True;
+        2-7 s more at FAUST size). A smooth
         stretch is not the most isometric map, so the intrinsic candidates miss it: on the cactus stretched by
         +-20-35% the volume map went from 0.063-0.092 x cbrt(volume) to 0.031-0.033, on two bent square bars from
         0.117 and 0.171 to 0.013 and 0.000, on 12 procedural creatures with lengthened or widened parts the summed
@@ -449,8 +450,8 @@ class MatchResult:
         tets and volume ratios, and ``surface_orientation_reversed``: the share of the target surface the
         surface map mirrors (:func:`core.metrics.orientation_reversal`; above about 0.25 the map is partly
         flipped left/right: add landmarks, or use ``k_init=40``). With several initial maps,
-        ``initial_map_selection`` scores each and ``initial_map_kept`` names the one kept (``"mirrored retry"``
-        when the retry replaced it).
+        ``initial_map_selection`` scores each (with its ``deformation_residual`` where the registration is exact)
+        and ``initial_map_kept`` names the one kept (``"mirrored retry"`` when the retry replaced it).
     lbo_bases : (Basis, Basis) or None
         The Laplace-Beltrami bases of the two domains (the same objects as ``source_basis`` and
         ``target_basis`` for ``basis="lbo"``).
@@ -955,14 +956,6 @@ def selection_score(result: MatchResult) -> float:
 #: in mean target edge lengths) reproduces the target vertex for vertex: same-tet pairs deformed smoothly 0.03-0.21,
 #: the shared surface pairs, meshed or posed differently, 0.52-0.81 (``docs/matching.md``).
 REGISTRATION_EXACT_RESIDUAL = 0.25
-#: Maps this close to the registered one (mean distance between the source points they pick, in mean source edge
-#: lengths) agree with it: on same-tet pairs, accurate candidates lay 0.01-0.40 from it, wrong ones 0.51 and more.
-REGISTRATION_AGREEMENT = 0.5
-#: Where the best candidate disagrees with an exact registration, the best agreeing one is kept if its score is at
-#: most this times the best: a stretched truth scores up to 1.17x the best candidate (a stretch is not the most
-#: isometric map), registered maps that undid a twist 1.48x or more.
-REGISTRATION_SCORE_MARGIN = 1.3
-
 #: Size of the initial map each :attr:`MatchOptions.symmetric_starts` twin is refined from.
 SYMMETRIC_START_SIZE = 20
 
@@ -1071,7 +1064,7 @@ def _estimate(source, target, options: MatchOptions, automatic_size: bool, repor
         candidates += [(o, r) for o, r, _ in twins]
         names += [name for _, _, name in twins]
         scores += [selection_score(r) for _, r, _ in twins]
-    best = _prefer_registration(names, [r for _, r in candidates], scores, min(range(len(candidates)), key=rank),
+    best = _prefer_registration(names, [r for _, r in candidates], min(range(len(candidates)), key=rank),
                                 lambda i: share(candidates[i][1]) > MIRRORED_SHARE)
     options, first = candidates[best]
     if len(candidates) > 1:
@@ -1080,7 +1073,9 @@ def _estimate(source, target, options: MatchOptions, automatic_size: bool, repor
                 "laplacian_commutativity": r.diagnostics["fmap_laplacian_commutativity"],
                 "cycle_distance": r.diagnostics["map_cycle_distance"],
                 "score": score,
-                "orientation_reversed": r.diagnostics["surface_orientation_reversed"]}
+                "orientation_reversed": r.diagnostics["surface_orientation_reversed"],
+                **({"deformation_residual": r.diagnostics["deformation_residual"]}
+                   if "deformation_residual" in r.diagnostics else {})}
             for name, (o, r), score in zip(names, candidates, scores)}
         first.diagnostics["initial_map_kept"] = names[best]
     if not (options.correspondence != "identity" and options.retry_mirrored):  # estimated maps: auto or landmarks
@@ -1113,30 +1108,31 @@ def _estimate(source, target, options: MatchOptions, automatic_size: bool, repor
     return kept, kept_options
 
 
-def _prefer_registration(names: list, results: list, scores: list, best: int, mirrored) -> int:
+def _prefer_registration(names: list, results: list, best: int, mirrored) -> int:
     """The kept candidate's index: ``best``, or, where the source deformed smoothly reproduces the target vertex for
     vertex (the registered candidate's ``registration_residual`` at most :data:`REGISTRATION_EXACT_RESIDUAL`,
-    :attr:`MatchOptions.registered_start`) and ``best`` disagrees with it (its map more than
-    :data:`REGISTRATION_AGREEMENT` mean edge lengths away), the best-scoring candidate that agrees with it (the
-    registered one included) if it scores within :data:`REGISTRATION_SCORE_MARGIN` of ``best``."""
-    if "registered" not in names or names[best] == "registered":
+    :attr:`MatchOptions.registered_start`), the candidate whose map a smooth deformation of the source explains
+    best (:func:`core.registration.deformation_residual` with as many eigenfunctions as the maps have; mirrored
+    ones left out: a reflection is smooth too). Where the shapes lie alike, the score prefers the most isometric
+    map, not the truth of a stretch or a bend, and the registration alone can slide along a surface that lies
+    on itself (a bent box, a twisted square bar); the map the best smooth deformation explains was the most
+    accurate candidate on 12 of 12 same-tet pairs (``docs/matching.md``, session 29)."""
+    if "registered" not in names:
         return best
     i = names.index("registered")
-    if not results[i].diagnostics.get("registration_residual", np.inf) <= REGISTRATION_EXACT_RESIDUAL or mirrored(i):
+    registered = results[i]
+    if not registered.diagnostics.get("registration_residual", np.inf) <= REGISTRATION_EXACT_RESIDUAL or mirrored(i):
         return best
-    surface = results[i].source_surface
-    edge = _mean_edge_length(surface)
-
-    def apart(j: int) -> float:
-        m = results[j].surface_map
-        return float(np.linalg.norm(surface.vertices[m] - surface.vertices[results[i].surface_map], axis=1).mean()
-                     ) / max(edge, 1e-300)
-
-    if apart(best) <= REGISTRATION_AGREEMENT:
-        return best
-    agreeing = [j for j in range(len(results)) if j == i or (not mirrored(j) and apart(j) <= REGISTRATION_AGREEMENT)]
-    choice = min(agreeing, key=lambda j: scores[j])
-    return choice if scores[choice] <= REGISTRATION_SCORE_MARGIN * scores[best] else best
+    lbo = registered.lbo_bases[0]
+    functions = lbo.functions[:, :registered.C.shape[1]]
+    if registered.source_embedding is not None:
+        functions = registered.source_embedding.interpolate(functions)
+    residuals = [np.inf if mirrored(j) else deformation_residual(registered.source_surface, registered.target_surface,
+                                                                 r.surface_map, functions, lbo.evals)
+                 for j, r in enumerate(results)]
+    for r, residual in zip(results, residuals):
+        r.diagnostics["deformation_residual"] = residual if np.isfinite(residual) else None  # None: mirrored
+    return int(np.argmin(residuals))
 
 
 def _symmetric_twins(candidates: list, once) -> list:

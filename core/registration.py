@@ -23,7 +23,7 @@ from .mesh import TriMesh, vertex_normals
 from .pointmap import farthest_point_sampling
 from .progress import CancelFlag, ProgressCallback, Reporter
 
-__all__ = ["Registration", "normalised", "register_smooth", "REGISTRATION_SCHEDULE"]
+__all__ = ["Registration", "deformation_residual", "normalised", "register_smooth", "REGISTRATION_SCHEDULE"]
 
 #: Numbers of eigenfunctions the displacement is fitted with, coarse to fine.
 REGISTRATION_SCHEDULE = (3, 6, 10, 15, 20, 30, 40, 60, 80)
@@ -162,3 +162,58 @@ def register_smooth(
     residual = 0.5 * (float(to_source.mean()) + float(to_target.mean())) / max(edge, 1e-300)
     return Registration(P * radius + centre, surface_map.astype(np.int64), source_surface_map.astype(np.int64),
                         residual)
+
+
+def deformation_residual(
+    source: TriMesh,
+    target: TriMesh,
+    surface_map: np.ndarray,
+    eigenfunctions: np.ndarray,
+    eigenvalues: np.ndarray,
+    *,
+    k: int | None = None,
+    smoothness: float = REGISTRATION_SMOOTHNESS,
+) -> float:
+    """How well a smooth deformation of the source explains a map: the mean distance, in mean target edge lengths,
+    between each target vertex and its matched source vertex moved by the displacement (a combination of the first
+    ``k`` eigenfunctions, penalised as in :func:`register_smooth`) fitted to the map by least squares. Both shapes
+    are centred and scaled to unit RMS radius, so the rigid placement counts but not the scale.
+
+    Parameters
+    ----------
+    source, target : TriMesh
+    surface_map : (n_target,) int ndarray
+        For each target vertex a source vertex.
+    eigenfunctions : (n_source, >= 1) float ndarray
+        The source's Laplace-Beltrami eigenfunctions, ascending (the constant first).
+    eigenvalues : (n_functions,) float ndarray
+    k : int, optional
+        Eigenfunctions the displacement may use (default: all given). The pipeline gives its functional maps' size
+        (120): with 40 or 80 a large twist is explained less well than a slide that undoes it, with 200 slides
+        start to be explained too (``docs/matching.md``, session 29).
+    smoothness : float
+        Weight of the penalty on each coefficient, times its eigenvalue over the largest one in use.
+
+    Returns
+    -------
+    float
+        Lowest, among maps of one pair, for the one a smooth deformation explains best; the truth of a bend, a
+        stretch or a twist of a shape meshed alike measured 0.02-0.28 at 120 functions.
+    """
+    X, _, _ = normalised(np.asarray(source.vertices, dtype=np.float64))
+    Y, _, _ = normalised(np.asarray(target.vertices, dtype=np.float64))
+    m = np.asarray(surface_map, dtype=np.int64)
+    phi = np.asarray(eigenfunctions, dtype=np.float64)
+    if m.shape != (len(Y),) or phi.ndim != 2 or phi.shape[0] != len(X) or (len(m) and not 0 <= m.min() <= m.max()
+                                                                           < len(X)):
+        raise VolFMapsError(f"deformation_residual needs a map of the {len(Y)} target vertices into the {len(X)} "
+                            f"source vertices and (n_source, k) eigenfunctions, got {m.shape} and {phi.shape}")
+    k = phi.shape[1] if k is None else max(1, min(int(k), phi.shape[1]))
+    evals = np.maximum(np.asarray(eigenvalues, dtype=np.float64)[:k], 0.0)
+    basis = phi[m, :k]
+    penalty = float(smoothness) * len(m) * np.diag(np.maximum(evals / max(float(evals[-1]), 1e-12), 1e-3))
+    coefficients = np.linalg.solve(basis.T @ basis + penalty, basis.T @ (Y - X[m]))
+    residual = np.linalg.norm(X[m] + basis @ coefficients - Y, axis=1)
+    edges = target.edges()
+    edge = float(np.linalg.norm(Y[edges[:, 0]] - Y[edges[:, 1]], axis=1).mean()) if len(edges) else 1.0
+    return float(residual.mean()) / max(edge, 1e-300)

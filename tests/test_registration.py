@@ -6,8 +6,8 @@ import pytest
 from core import MatchOptions, TriMesh, eigen_basis, match
 from core.errors import VolFMapsError
 from core.experiments import _unit
-from core.registration import register_smooth
-from core.shapes import icosphere, twisted_bar
+from core.registration import deformation_residual, register_smooth
+from core.shapes import box_tet_mesh, icosphere, twisted_bar
 
 
 def _stretched(vertices: np.ndarray) -> np.ndarray:
@@ -47,6 +47,48 @@ def test_registration_of_two_different_shapes_does_not_look_exact():
     cube = TriMesh(cube.vertices / np.abs(cube.vertices).max(axis=1, keepdims=True), cube.faces)
     reg = register_smooth(sphere, cube, basis.functions, basis.evals)
     assert reg.residual > 0.25  # REGISTRATION_EXACT_RESIDUAL: never the exact case
+
+
+def test_deformation_residual_tells_a_smooth_map_from_one_that_swaps_vertices():
+    """The truth of a smooth stretch is explained by a smooth deformation (measured 0.0002 mean edge lengths), the
+    same map with a tenth of its vertices sent to random others is not (measured 1.67), and placement and scale do
+    not matter. A mirror image is explained too (0.0012: a reflection is linear), which is why the rule leaves
+    mirrored candidates out by their orientation."""
+    sphere = icosphere(3)
+    basis = eigen_basis(sphere, 81)
+    target = TriMesh(3.0 * _stretched(sphere.vertices) + 5.0, sphere.faces)
+    truth = np.arange(sphere.n_vertices)
+    rng = np.random.default_rng(0)
+    swapped = truth.copy()
+    picked = rng.choice(sphere.n_vertices, sphere.n_vertices // 10, replace=False)
+    swapped[picked] = rng.integers(0, sphere.n_vertices, len(picked))
+    explained = deformation_residual(sphere, target, truth, basis.functions, basis.evals)
+    assert explained < 0.01
+    assert deformation_residual(sphere, target, swapped, basis.functions, basis.evals) > 0.5
+    small = TriMesh(_stretched(sphere.vertices), sphere.faces)
+    assert deformation_residual(sphere, small, truth, basis.functions, basis.evals) == pytest.approx(explained)
+    with pytest.raises(VolFMapsError, match="deformation_residual needs"):
+        deformation_residual(sphere, target, truth[:-1], basis.functions, basis.evals)
+
+
+def test_the_map_a_smooth_deformation_explains_is_kept_over_a_registration_that_slid():
+    """A 12 x 5 x 3 box bent by 120 degrees (same tets, the truth the identity): the registration fits the surface
+    closely (0.17 mean edge lengths) but slides along it (0.15 x cbrt(volume) off), and scored within 1.3 x of the
+    best, so session 28's margin rule kept it (0.105); the exact volume start is the map a smooth deformation
+    explains best (deformation residual 0.024, the next candidate 5.8 x that) and is kept."""
+    rest = box_tet_mesh((12, 5, 3), (3.0, 1.25, 0.75))
+    p = rest.vertices - rest.vertices.mean(axis=0)
+    radius = float(np.ptp(p[:, 0])) / np.radians(120.0)
+    theta = p[:, 0] / radius
+    bent = np.column_stack([(radius - p[:, 2]) * np.sin(theta), p[:, 1], radius - (radius - p[:, 2]) * np.cos(theta)])
+    source, target = _unit(rest), _unit(type(rest)(bent, rest.tets))
+    result = match(source, target)
+    selection = result.diagnostics["initial_map_selection"]
+    kept = result.diagnostics["initial_map_kept"]
+    assert kept != "registered"
+    assert selection[kept]["deformation_residual"] < selection["registered"]["deformation_residual"] / 2
+    assert result.diagnostics["flipped_tets"] == 0
+    assert _volume_error(source, result) < 0.01
 
 
 def _volume_error(rest, result) -> float:
