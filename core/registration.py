@@ -204,12 +204,14 @@ def deformation_residual(
     Y, _, _ = normalised(np.asarray(target.vertices, dtype=np.float64))
     m = np.asarray(surface_map, dtype=np.int64)
     phi = np.asarray(eigenfunctions, dtype=np.float64)
-    if m.shape != (len(Y),) or phi.ndim != 2 or phi.shape[0] != len(X) or (len(m) and not 0 <= m.min() <= m.max()
-                                                                           < len(X)):
+    evals = np.asarray(eigenvalues, dtype=np.float64).ravel()
+    map_fits = m.shape == (len(Y),) and len(m) > 0 and 0 <= m.min() and m.max() < len(X)
+    if not map_fits or phi.ndim != 2 or phi.shape[0] != len(X) or phi.shape[1] < 1 or len(evals) < phi.shape[1]:
         raise VolFMapsError(f"deformation_residual needs a map of the {len(Y)} target vertices into the {len(X)} "
-                            f"source vertices and (n_source, k) eigenfunctions, got {m.shape} and {phi.shape}")
+                            f"source vertices and (n_source, k) eigenfunctions with k eigenvalues, got {m.shape}, "
+                            f"{phi.shape} and {evals.shape}")
     k = phi.shape[1] if k is None else max(1, min(int(k), phi.shape[1]))
-    evals = np.maximum(np.asarray(eigenvalues, dtype=np.float64)[:k], 0.0)
+    evals = np.maximum(evals[:k], 0.0)
     basis = phi[m, :k]
     penalty = float(smoothness) * len(m) * np.diag(np.maximum(evals / max(float(evals[-1]), 1e-12), 1e-3))
     coefficients = np.linalg.solve(basis.T @ basis + penalty, basis.T @ (Y - X[m]))

@@ -67,8 +67,9 @@ def test_deformation_residual_tells_a_smooth_map_from_one_that_swaps_vertices():
     assert deformation_residual(sphere, target, swapped, basis.functions, basis.evals) > 0.5
     small = TriMesh(_stretched(sphere.vertices), sphere.faces)
     assert deformation_residual(sphere, small, truth, basis.functions, basis.evals) == pytest.approx(explained)
-    with pytest.raises(VolFMapsError, match="deformation_residual needs"):
-        deformation_residual(sphere, target, truth[:-1], basis.functions, basis.evals)
+    for bad in (truth[:-1], truth + 1):  # one vertex short; an index past the source's last vertex
+        with pytest.raises(VolFMapsError, match="deformation_residual needs"):
+            deformation_residual(sphere, target, bad, basis.functions, basis.evals)
 
 
 def test_the_map_a_smooth_deformation_explains_is_kept_over_a_registration_that_slid():
