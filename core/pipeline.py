@@ -1130,9 +1130,10 @@ def _prefer_registration(names: list, results: list, best: int, mirrored) -> int
     residuals = [np.inf if mirrored(j) else deformation_residual(registered.source_surface, registered.target_surface,
                                                                  r.surface_map, functions, lbo.evals)
                  for j, r in enumerate(results)]
+    residuals = [value if np.isfinite(value) else np.inf for value in residuals]  # nan from a degenerate basis
     for r, residual in zip(results, residuals):
-        r.diagnostics["deformation_residual"] = residual if np.isfinite(residual) else None  # None: mirrored
-    return int(np.argmin(residuals))
+        r.diagnostics["deformation_residual"] = residual if np.isfinite(residual) else None  # None: not compared
+    return int(np.argmin(residuals)) if np.isfinite(min(residuals)) else best
 
 
 def _symmetric_twins(candidates: list, once) -> list:
