@@ -73,6 +73,19 @@ def normalised(points: np.ndarray) -> tuple[np.ndarray, np.ndarray, float]:
     return centred / radius, centre, radius
 
 
+def _penalty(eigenvalues: np.ndarray, weight: float) -> np.ndarray:
+    """(k, k) diagonal penalty on the coefficients of the first k eigenfunctions: ``weight`` times each eigenvalue
+    over the largest, floored at 1e-3 (so a coefficient no point constrains, a loose part's constant, stays 0)."""
+    evals = np.maximum(np.asarray(eigenvalues, dtype=np.float64), 0.0)
+    return float(weight) * np.diag(np.maximum(evals / max(float(evals[-1]), 1e-12), 1e-3))
+
+
+def _mean_edge_length(points: np.ndarray, mesh: TriMesh) -> float:
+    """Mean length of ``mesh``'s edges with its vertices at ``points`` (1 for a mesh without edges)."""
+    edges = mesh.edges()
+    return float(np.linalg.norm(points[edges[:, 0]] - points[edges[:, 1]], axis=1).mean()) if len(edges) else 1.0
+
+
 def _agreeing_nearest(tree: cKDTree, points: np.ndarray, normals: np.ndarray, tree_normals: np.ndarray,
                       ) -> tuple[np.ndarray, np.ndarray]:
     """For each point the nearest tree point whose normal agrees with its own, and whether one did (float 0/1)."""
@@ -136,8 +149,7 @@ def register_smooth(
     mu = float(smoothness) * len(Xs)
     for step, k in enumerate(sizes):
         basis = phi[source_samples, :k]
-        # a floor keeps coefficients no sample constrains at zero (an unsampled loose part's constant, say)
-        penalty = mu * np.diag(np.maximum(evals[:k] / max(float(evals[k - 1]), 1e-12), 1e-3))
+        penalty = _penalty(evals[:k], mu)
         for _ in range(int(iterations)):
             report.check()
             P = X + phi[:, :k] @ coefficients[:k]  # every vertex: the normals need the whole mesh
@@ -157,8 +169,7 @@ def register_smooth(
     P = X + phi[:, :sizes[-1]] @ coefficients[:sizes[-1]]
     to_source, surface_map = cKDTree(P).query(Y)
     to_target, source_surface_map = cKDTree(Y).query(P)
-    edges = target.edges()
-    edge = float(np.linalg.norm(Y[edges[:, 0]] - Y[edges[:, 1]], axis=1).mean()) if len(edges) else 1.0
+    edge = _mean_edge_length(Y, target)
     residual = 0.5 * (float(to_source.mean()) + float(to_target.mean())) / max(edge, 1e-300)
     return Registration(P * radius + centre, surface_map.astype(np.int64), source_surface_map.astype(np.int64),
                         residual)
@@ -211,11 +222,8 @@ def deformation_residual(
                             f"source vertices and (n_source, k) eigenfunctions with k eigenvalues, got {m.shape}, "
                             f"{phi.shape} and {evals.shape}")
     k = phi.shape[1] if k is None else max(1, min(int(k), phi.shape[1]))
-    evals = np.maximum(evals[:k], 0.0)
     basis = phi[m, :k]
-    penalty = float(smoothness) * len(m) * np.diag(np.maximum(evals / max(float(evals[-1]), 1e-12), 1e-3))
+    penalty = _penalty(evals[:k], float(smoothness) * len(m))
     coefficients = np.linalg.solve(basis.T @ basis + penalty, basis.T @ (Y - X[m]))
     residual = np.linalg.norm(X[m] + basis @ coefficients - Y, axis=1)
-    edges = target.edges()
-    edge = float(np.linalg.norm(Y[edges[:, 0]] - Y[edges[:, 1]], axis=1).mean()) if len(edges) else 1.0
-    return float(residual.mean()) / max(edge, 1e-300)
+    return float(residual.mean()) / max(_mean_edge_length(Y, target), 1e-300)
