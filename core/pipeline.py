@@ -169,13 +169,15 @@ class MatchOptions:
         source deformed smoothly onto the target (``initial_map="registered"``, :func:`core.registration.
         register_smooth`), ranked with the others by the same rule; where the deformed source reproduces the
         target vertex for vertex (:data:`REGISTRATION_EXACT_RESIDUAL`), the candidate whose map a smooth deformation
-        of the source explains best is kept instead (:func:`core.registration.deformation_residual`; default True;
-        2-7 s more at FAUST size). A smooth
+        of the source explains best is kept instead (:func:`core.registration.deformation_residual`), and elsewhere
+        it is kept only if no other candidate's map is explained better (default True; 2-7 s more at FAUST size).
+        A smooth
         stretch is not the most isometric map, so the intrinsic candidates miss it: on the cactus stretched by
         +-20-35% the volume map went from 0.063-0.092 x cbrt(volume) to 0.031-0.033, on two bent square bars from
         0.117 and 0.171 to 0.013 and 0.000, on 12 procedural creatures with lengthened or widened parts the summed
         error from 0.435 to 0.260, and cat -> lion from 0.053 to 0.040; on shapes posed differently (FAUST, TOSCA)
-        it scores poorly and is not kept (``docs/matching.md``).
+        it scores poorly and is not kept, or, on FAUST's tet pair, scores best and is turned down by the residual
+        (``docs/matching.md``).
     initial_map : {"descriptors", "spatial", "volume", "registered"}
         How the initial map is estimated: from the descriptor and commutativity energies (default, the paper's),
         or, ``"spatial"``, from the nearest neighbours in space of the two shapes centred and scaled to the same
@@ -1064,7 +1066,7 @@ def _estimate(source, target, options: MatchOptions, automatic_size: bool, repor
         candidates += [(o, r) for o, r, _ in twins]
         names += [name for _, _, name in twins]
         scores += [selection_score(r) for _, r, _ in twins]
-    best = _prefer_registration(names, [r for _, r in candidates], min(range(len(candidates)), key=rank),
+    best = _prefer_registration(names, [r for _, r in candidates], rank,
                                 lambda i: share(candidates[i][1]) > MIRRORED_SHARE)
     options, first = candidates[best]
     if len(candidates) > 1:
@@ -1108,20 +1110,30 @@ def _estimate(source, target, options: MatchOptions, automatic_size: bool, repor
     return kept, kept_options
 
 
-def _prefer_registration(names: list, results: list, best: int, mirrored) -> int:
-    """The kept candidate's index: ``best``, or, where the source deformed smoothly reproduces the target vertex for
-    vertex (the registered candidate's ``registration_residual`` at most :data:`REGISTRATION_EXACT_RESIDUAL`,
-    :attr:`MatchOptions.registered_start`), the candidate whose map a smooth deformation of the source explains
-    best (:func:`core.registration.deformation_residual` with as many eigenfunctions as the maps have; mirrored
-    ones left out: a reflection is smooth too). Where the shapes lie alike, the score prefers the most isometric
-    map, not the truth of a stretch or a bend, and the registration alone can slide along a surface that lies
-    on itself (a bent box, a twisted square bar); the map the best smooth deformation explains was the most
-    accurate candidate on 12 of 12 same-tet pairs (``docs/matching.md``, session 29)."""
+def _prefer_registration(names: list, results: list, rank, mirrored) -> int:
+    """The kept candidate's index: the lowest by ``rank`` (a key over indices), checked against the registered candidate
+    (:attr:`MatchOptions.registered_start`) by :func:`core.registration.deformation_residual`, the mean distance left
+    after the best smooth deformation of the source (as many eigenfunctions as the maps have) is fitted to a map.
+    Mirrored candidates are not compared: a reflection is smooth too.
+
+    - Where the deformed source reproduces the target vertex for vertex (its ``registration_residual`` at most
+      :data:`REGISTRATION_EXACT_RESIDUAL`), the candidate with the lowest residual is kept. Where the shapes lie
+      alike, the score prefers the most isometric map, not the truth of a stretch or a bend, and the registration
+      alone can slide along a surface that lies on itself (a bent box, a twisted square bar); the lowest residual
+      was the most accurate candidate on 12 of 12 same-tet pairs (``docs/matching.md``, session 29).
+    - Elsewhere the registered candidate is kept only if it ranks first and no other candidate's map is explained
+      better by a smooth deformation: its own map was fitted to do just that, so a lower residual elsewhere means
+      the registration settled on a wrong fit. Its cycle distance is small by construction (both directions come
+      from one deformation), so the score alone kept such fits: FAUST's tet pair of two poses, 4 of 5 fTetWild
+      draws at 0.57-0.67 x cbrt(volume) against 0.05-0.08 (``docs/matching.md``, session 30).
+    """
+    best = min(range(len(results)), key=rank)
     if "registered" not in names:
         return best
     i = names.index("registered")
     registered = results[i]
-    if not registered.diagnostics.get("registration_residual", np.inf) <= REGISTRATION_EXACT_RESIDUAL or mirrored(i):
+    exact = registered.diagnostics.get("registration_residual", np.inf) <= REGISTRATION_EXACT_RESIDUAL
+    if mirrored(i) or not (exact or best == i):
         return best
     lbo = registered.lbo_bases[0]
     functions = lbo.functions[:, :registered.C.shape[1]]
@@ -1133,7 +1145,11 @@ def _prefer_registration(names: list, results: list, best: int, mirrored) -> int
     residuals = [value if np.isfinite(value) else np.inf for value in residuals]  # nan from a degenerate basis
     for r, residual in zip(results, residuals):
         r.diagnostics["deformation_residual"] = residual if np.isfinite(residual) else None  # None: not compared
-    return int(np.argmin(residuals)) if np.isfinite(min(residuals)) else best
+    if exact:
+        return int(np.argmin(residuals)) if np.isfinite(min(residuals)) else best
+    if residuals[i] <= min(residuals):
+        return best
+    return min((j for j in range(len(results)) if j != i), key=rank)
 
 
 def _symmetric_twins(candidates: list, once) -> list:

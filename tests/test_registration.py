@@ -1,7 +1,10 @@
 """The registered candidate: the source deformed smoothly onto the target where it lies (core.registration)."""
 
+from types import SimpleNamespace
+
 import numpy as np
 import pytest
+from conftest import data_file
 
 from core import MatchOptions, TriMesh, eigen_basis, match
 from core.errors import VolFMapsError
@@ -90,6 +93,63 @@ def test_the_map_a_smooth_deformation_explains_is_kept_over_a_registration_that_
     assert selection[kept]["deformation_residual"] < selection["registered"]["deformation_residual"] / 2
     assert result.diagnostics["flipped_tets"] == 0
     assert _volume_error(source, result) < 0.01
+
+
+def _candidates(registered_map: np.ndarray, other_map: np.ndarray, registration_residual: float):
+    """Two stand-in candidates on a sphere stretched smoothly (the truth the identity): the registered one and one
+    other, with their maps, as ``pipeline._prefer_registration`` reads them."""
+    sphere = icosphere(3)
+    basis = eigen_basis(sphere, 81)
+    target = TriMesh(_stretched(sphere.vertices), sphere.faces)
+    def candidate(surface_map, **diagnostics):
+        return SimpleNamespace(surface_map=surface_map, diagnostics=diagnostics, lbo_bases=[basis],
+                               C=np.zeros((1, 81)), source_embedding=None, source_surface=sphere, target_surface=target)
+    return [candidate(other_map), candidate(registered_map, registration_residual=registration_residual)]
+
+
+def test_a_registration_that_ranks_first_is_kept_only_if_no_other_map_is_explained_better():
+    """The registered candidate's cycle distance is small by construction, so it can rank first with a wrong fit
+    (FAUST's tet pair of two poses: 4 of 5 fTetWild draws). Where the registration is not exact, it is kept only if
+    its map has the lowest deformation residual; otherwise the next-ranked candidate is. Where it does not rank
+    first, nothing is computed and the first-ranked is kept."""
+    from core.pipeline import _prefer_registration
+
+    rng = np.random.default_rng(0)
+    truth = np.arange(icosphere(3).n_vertices)
+    swapped = truth.copy()
+    picked = rng.choice(len(truth), len(truth) // 10, replace=False)
+    swapped[picked] = rng.integers(0, len(truth), len(picked))
+    names = ["20", "registered"]
+    registered_first = [1, 0].__getitem__
+    not_mirrored = lambda i: False  # noqa: E731
+    wrong_fit = _candidates(swapped, truth, registration_residual=0.4)
+    assert _prefer_registration(names, wrong_fit, registered_first, not_mirrored) == 0
+    assert wrong_fit[1].diagnostics["deformation_residual"] > 10 * wrong_fit[0].diagnostics["deformation_residual"]
+    right_fit = _candidates(truth, swapped, registration_residual=0.4)
+    assert _prefer_registration(names, right_fit, registered_first, not_mirrored) == 1
+    second = _candidates(swapped, truth, registration_residual=0.4)
+    assert _prefer_registration(names, second, [0, 1].__getitem__, not_mirrored) == 0
+    assert "deformation_residual" not in second[0].diagnostics
+    mirrored_other = _candidates(swapped, truth, registration_residual=0.4)
+    assert _prefer_registration(names, mirrored_other, registered_first, lambda i: i == 0) == 1
+
+
+def test_faust_tet_pair_of_two_poses_does_not_keep_a_registration_that_slid():
+    """FAUST 090 filled by fTetWild and moved onto 089 (same tets, the truth the identity). Before session 30 the
+    registered candidate (0.57-0.67 x cbrt(volume) off) ranked first on 4 of 5 draws and was kept; the candidate
+    kept now is 0.048-0.079 off on all five (``docs/matching.md``). fTetWild differs run to run, so each run is a
+    new draw."""
+    from core.experiments import faust_volume_pairs
+
+    data_file("surface/faust/tr_reg_090.off")
+    data_file("surface/faust/tr_reg_089.off")
+    _, a, b = faust_volume_pairs(data_file("surface/faust/tr_reg_090.off").parents[2])[0]
+    source, target = _unit(a), _unit(b)
+    result = match(source, target, MatchOptions(transfer_volume=False))
+    surface = result.source_surface
+    error = np.linalg.norm(surface.vertices[result.surface_map] - surface.vertices, axis=1).mean()
+    assert result.diagnostics["initial_map_kept"] != "registered"
+    assert error < 0.15
 
 
 def _volume_error(rest, result) -> float:
