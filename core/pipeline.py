@@ -171,8 +171,7 @@ class MatchOptions:
         target vertex for vertex (:data:`REGISTRATION_EXACT_RESIDUAL`), the candidate whose map a smooth deformation
         of the source explains best is kept instead (:func:`core.registration.deformation_residual`), and elsewhere
         it is kept only if no other candidate's map is explained better (default True; 2-7 s more at FAUST size).
-        A smooth
-        stretch is not the most isometric map, so the intrinsic candidates miss it: on the cactus stretched by
+        A smooth stretch is not the most isometric map, so the intrinsic candidates miss it: on the cactus stretched by
         +-20-35% the volume map went from 0.063-0.092 x cbrt(volume) to 0.031-0.033, on two bent square bars from
         0.117 and 0.171 to 0.013 and 0.000, on 12 procedural creatures with lengthened or widened parts the summed
         error from 0.435 to 0.260, and cat -> lion from 0.053 to 0.040; on shapes posed differently (FAUST, TOSCA)
@@ -1149,7 +1148,7 @@ def _prefer_registration(names: list, results: list, rank, mirrored) -> int:
         return int(np.argmin(residuals)) if np.isfinite(min(residuals)) else best
     if residuals[i] <= min(residuals):
         return best
-    return min((j for j in range(len(results)) if j != i), key=rank)
+    return min((j for j in range(len(results)) if j != i), key=rank, default=best)
 
 
 def _symmetric_twins(candidates: list, once) -> list:
