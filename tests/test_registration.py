@@ -4,7 +4,7 @@ from types import SimpleNamespace
 
 import numpy as np
 import pytest
-from conftest import data_file
+from conftest import DATA, data_file
 
 from core import MatchOptions, TriMesh, eigen_basis, match
 from core.errors import VolFMapsError
@@ -137,13 +137,13 @@ def test_a_registration_that_ranks_first_is_kept_only_if_no_other_map_is_explain
 def test_faust_tet_pair_of_two_poses_does_not_keep_a_registration_that_slid():
     """FAUST 090 filled by fTetWild and moved onto 089 (same tets, the truth the identity). Before session 30 the
     registered candidate (0.57-0.67 x cbrt(volume) off) ranked first on 4 of 5 draws and was kept; the candidate
-    kept now is 0.048-0.079 off on all five (``docs/matching.md``). fTetWild differs run to run, so each run is a
+    kept now is 0.048-0.074 off on all five (``docs/matching.md``). fTetWild differs run to run, so each run is a
     new draw."""
     from core.experiments import faust_volume_pairs
 
     data_file("surface/faust/tr_reg_090.off")
     data_file("surface/faust/tr_reg_089.off")
-    _, a, b = faust_volume_pairs(data_file("surface/faust/tr_reg_090.off").parents[2])[0]
+    _, a, b = faust_volume_pairs(DATA)[0]
     source, target = _unit(a), _unit(b)
     result = match(source, target, MatchOptions(transfer_volume=False))
     surface = result.source_surface
