@@ -25,6 +25,7 @@ __all__ = [
     "tet_signed_volumes",
     "triangle_areas",
     "unique_rows",
+    "mean_edge_length",
     "vertex_normals",
 ]
 
@@ -145,6 +146,14 @@ def triangle_areas(vertices: np.ndarray, faces: np.ndarray) -> np.ndarray:
     a = vertices[faces[:, 0]]
     n = np.cross(vertices[faces[:, 1]] - a, vertices[faces[:, 2]] - a)
     return 0.5 * np.linalg.norm(n, axis=1)
+
+
+def mean_edge_length(mesh: TriMesh, vertices: np.ndarray | None = None) -> float:
+    """Mean length of ``mesh``'s edges, with its vertices at ``vertices`` ((n, 3), default the mesh's own); 1 for a
+    mesh without edges."""
+    points = mesh.vertices if vertices is None else vertices
+    edges = mesh.edges()
+    return float(np.linalg.norm(points[edges[:, 0]] - points[edges[:, 1]], axis=1).mean()) if len(edges) else 1.0
 
 
 def vertex_normals(vertices: np.ndarray, faces: np.ndarray, *, unit: bool = False) -> np.ndarray:

@@ -34,7 +34,7 @@ from .fmap import (
 )
 from .gradients import orientation_operators
 from .jsonable import jsonable
-from .mesh import TetMesh, TriMesh
+from .mesh import TetMesh, TriMesh, mean_edge_length
 from .metrics import MIRRORED_SHARE, _enclosed_volume, cycle_distance, normalization, orientation_reversal
 from .operators import surface_mass
 from .placement import (
@@ -48,7 +48,7 @@ from .placement import (
 from .pointmap import farthest_point_sampling, fmap_to_pointmap, pointmap_to_fmap, sample_cell_masses
 from .precise import SurfacePoints, vertex_to_point_map
 from .progress import CancelFlag, ProgressCallback, Reporter, _is_cancelled
-from .registration import deformation_residual, normalised, register_smooth
+from .registration import deformation_residuals, normalised, register_smooth
 from .spectral_metrics import fmap_laplacian_commutativity, fmap_orthogonality
 from .symmetry import rigid_symmetries
 from .tetrahedralize import (
@@ -451,7 +451,7 @@ class MatchResult:
         tets and volume ratios, and ``surface_orientation_reversed``: the share of the target surface the
         surface map mirrors (:func:`core.metrics.orientation_reversal`; above about 0.25 the map is partly
         flipped left/right: add landmarks, or use ``k_init=40``). With several initial maps,
-        ``initial_map_selection`` scores each (with its ``deformation_residual`` where the registration is exact)
+        ``initial_map_selection`` scores each (with its ``deformation_residual`` where the registration was checked)
         and ``initial_map_kept`` names the one kept (``"mirrored retry"`` when the retry replaced it).
     lbo_bases : (Basis, Basis) or None
         The Laplace-Beltrami bases of the two domains (the same objects as ``source_basis`` and
@@ -936,18 +936,12 @@ SPATIAL_START_SIZE = 20
 CYCLE_DISTANCE_FLOOR = 0.1
 
 
-def _mean_edge_length(mesh: TriMesh) -> float:
-    """The mean length of ``mesh``'s edges."""
-    e = mesh.edges()
-    return float(np.linalg.norm(mesh.vertices[e[:, 0]] - mesh.vertices[e[:, 1]], axis=1).mean())
-
-
 def selection_score(result: MatchResult) -> float:
     """The selection rule's score of a candidate (smaller is better): its Laplacian commutativity times its cycle
     distance, the latter at least :data:`CYCLE_DISTANCE_FLOOR` of the surfaces' mean edge length over sqrt(area);
     ``inf`` where either is undefined."""
     d = result.diagnostics
-    floor = CYCLE_DISTANCE_FLOOR * sum(_mean_edge_length(m) / normalization(m)
+    floor = CYCLE_DISTANCE_FLOOR * sum(mean_edge_length(m) / normalization(m)
                                        for m in (result.source_surface, result.target_surface)) / 2
     score = d["fmap_laplacian_commutativity"] * max(d["map_cycle_distance"], floor)
     return float(np.nan_to_num(score, nan=np.inf))
@@ -1138,10 +1132,12 @@ def _prefer_registration(names: list, results: list, rank, mirrored) -> int:
     functions = lbo.functions[:, :registered.C.shape[1]]
     if registered.source_embedding is not None:
         functions = registered.source_embedding.interpolate(functions)
-    residuals = [np.inf if mirrored(j) else deformation_residual(registered.source_surface, registered.target_surface,
-                                                                 r.surface_map, functions, lbo.evals)
-                 for j, r in enumerate(results)]
-    residuals = [value if np.isfinite(value) else np.inf for value in residuals]  # nan from a degenerate basis
+    compared = [j for j in range(len(results)) if not mirrored(j)]
+    residuals = [np.inf] * len(results)
+    for j, value in zip(compared, deformation_residuals(registered.source_surface, registered.target_surface,
+                                                        [results[j].surface_map for j in compared], functions,
+                                                        lbo.evals)):
+        residuals[j] = value if np.isfinite(value) else np.inf  # nan from a degenerate basis
     for r, residual in zip(results, residuals):
         r.diagnostics["deformation_residual"] = residual if np.isfinite(residual) else None  # None: not compared
     if exact:
@@ -1163,7 +1159,7 @@ def _symmetric_twins(candidates: list, once) -> list:
         3"``: the candidate ``"20 volume"`` composed with the third symmetry found).
     """
     source, target = candidates[0][1].source_surface, candidates[0][1].target_surface
-    symmetries = rigid_symmetries(source.vertices, _mean_edge_length(source))
+    symmetries = rigid_symmetries(source.vertices, mean_edge_length(source))
     if not symmetries:
         return []
     spatial = source.vertices[spatial_nearest(source.vertices, target.vertices)]

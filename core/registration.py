@@ -19,11 +19,12 @@ import numpy as np
 from scipy.spatial import cKDTree
 
 from .errors import VolFMapsError
-from .mesh import TriMesh, vertex_normals
+from .mesh import TriMesh, mean_edge_length, vertex_normals
 from .pointmap import farthest_point_sampling
 from .progress import CancelFlag, ProgressCallback, Reporter
 
-__all__ = ["Registration", "deformation_residual", "normalised", "register_smooth", "REGISTRATION_SCHEDULE"]
+__all__ = ["Registration", "deformation_residual", "deformation_residuals", "normalised", "register_smooth",
+           "REGISTRATION_SCHEDULE"]
 
 #: Numbers of eigenfunctions the displacement is fitted with, coarse to fine.
 REGISTRATION_SCHEDULE = (3, 6, 10, 15, 20, 30, 40, 60, 80)
@@ -78,12 +79,6 @@ def _penalty(eigenvalues: np.ndarray, weight: float) -> np.ndarray:
     over the largest, floored at 1e-3 (so a coefficient no point constrains, a loose part's constant, stays 0)."""
     evals = np.maximum(np.asarray(eigenvalues, dtype=np.float64), 0.0)
     return float(weight) * np.diag(np.maximum(evals / max(float(evals[-1]), 1e-12), 1e-3))
-
-
-def _mean_edge_length(points: np.ndarray, mesh: TriMesh) -> float:
-    """Mean length of ``mesh``'s edges with its vertices at ``points`` (1 for a mesh without edges)."""
-    edges = mesh.edges()
-    return float(np.linalg.norm(points[edges[:, 0]] - points[edges[:, 1]], axis=1).mean()) if len(edges) else 1.0
 
 
 def _agreeing_nearest(tree: cKDTree, points: np.ndarray, normals: np.ndarray, tree_normals: np.ndarray,
@@ -169,7 +164,7 @@ def register_smooth(
     P = X + phi[:, :sizes[-1]] @ coefficients[:sizes[-1]]
     to_source, surface_map = cKDTree(P).query(Y)
     to_target, source_surface_map = cKDTree(Y).query(P)
-    edge = _mean_edge_length(Y, target)
+    edge = mean_edge_length(target, Y)
     residual = 0.5 * (float(to_source.mean()) + float(to_target.mean())) / max(edge, 1e-300)
     return Registration(P * radius + centre, surface_map.astype(np.int64), source_surface_map.astype(np.int64),
                         residual)
@@ -211,19 +206,49 @@ def deformation_residual(
         Lowest, among maps of one pair, for the one a smooth deformation explains best; the truth of a bend, a
         stretch or a twist of a shape meshed alike measured 0.02-0.28 at 120 functions.
     """
+    return deformation_residuals(source, target, [surface_map], eigenfunctions, eigenvalues, k=k,
+                                 smoothness=smoothness)[0]
+
+
+def deformation_residuals(
+    source: TriMesh,
+    target: TriMesh,
+    surface_maps: list,
+    eigenfunctions: np.ndarray,
+    eigenvalues: np.ndarray,
+    *,
+    k: int | None = None,
+    smoothness: float = REGISTRATION_SMOOTHNESS,
+) -> list[float]:
+    """:func:`deformation_residual` of several maps of one pair, the shapes normalised once.
+
+    Parameters
+    ----------
+    surface_maps : list of (n_target,) int ndarray
+    source, target, eigenfunctions, eigenvalues, k, smoothness
+        As in :func:`deformation_residual`.
+
+    Returns
+    -------
+    list of float
+        One residual per map, in order.
+    """
     X, _, _ = normalised(np.asarray(source.vertices, dtype=np.float64))
     Y, _, _ = normalised(np.asarray(target.vertices, dtype=np.float64))
-    m = np.asarray(surface_map, dtype=np.int64)
     phi = np.asarray(eigenfunctions, dtype=np.float64)
     evals = np.asarray(eigenvalues, dtype=np.float64).ravel()
-    map_fits = m.shape == (len(Y),) and len(m) > 0 and 0 <= m.min() and m.max() < len(X)
-    if not map_fits or phi.ndim != 2 or phi.shape[0] != len(X) or phi.shape[1] < 1 or len(evals) < phi.shape[1]:
-        raise VolFMapsError(f"deformation_residual needs a map of the {len(Y)} target vertices into the {len(X)} "
-                            f"source vertices and (n_source, k) eigenfunctions with k eigenvalues, got {m.shape}, "
-                            f"{phi.shape} and {evals.shape}")
-    k = phi.shape[1] if k is None else max(1, min(int(k), phi.shape[1]))
-    basis = phi[m, :k]
-    penalty = _penalty(evals[:k], float(smoothness) * len(m))
-    coefficients = np.linalg.solve(basis.T @ basis + penalty, basis.T @ (Y - X[m]))
-    residual = np.linalg.norm(X[m] + basis @ coefficients - Y, axis=1)
-    return float(residual.mean()) / max(_mean_edge_length(Y, target), 1e-300)
+    basis_fits = phi.ndim == 2 and phi.shape[0] == len(X) and phi.shape[1] >= 1 and len(evals) >= phi.shape[1]
+    n_functions = 0 if not basis_fits else phi.shape[1] if k is None else max(1, min(int(k), phi.shape[1]))
+    penalty = _penalty(evals[:n_functions], float(smoothness) * len(Y)) if basis_fits else None
+    edge = max(mean_edge_length(target, Y), 1e-300)
+    residuals = []
+    for surface_map in surface_maps:
+        m = np.asarray(surface_map, dtype=np.int64)
+        if not (basis_fits and m.shape == (len(Y),) and len(m) > 0 and 0 <= m.min() and m.max() < len(X)):
+            raise VolFMapsError(f"deformation_residual needs a map of the {len(Y)} target vertices into the {len(X)} "
+                                f"source vertices and (n_source, k) eigenfunctions with k eigenvalues, got {m.shape}, "
+                                f"{phi.shape} and {evals.shape}")
+        basis = phi[m, :n_functions]
+        coefficients = np.linalg.solve(basis.T @ basis + penalty, basis.T @ (Y - X[m]))
+        residuals.append(float(np.linalg.norm(X[m] + basis @ coefficients - Y, axis=1).mean()) / edge)
+    return residuals
