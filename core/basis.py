@@ -86,6 +86,22 @@ class Basis:
         return Basis(self.functions[:, :k], self.evals[:k], self.mass, self.stiffness, self.kind,
                      self.exact_evals[:k], self.info)
 
+    def scaled(self, factor: float, dimension: int) -> Basis:
+        """The same basis on the domain scaled by ``factor`` in length (no eigen-solve).
+
+        Scaling a ``dimension``-dimensional domain (2: a surface, 3: a volume) by ``factor`` multiplies the
+        lumped mass by ``factor ** dimension``, the cotangent stiffness by ``factor ** (dimension - 2)`` and
+        the eigenvalues by ``factor ** -2``; the functions, mass-orthonormal, shrink by
+        ``factor ** (-dimension / 2)``.
+        """
+        factor = float(factor)
+        if not (np.isfinite(factor) and factor > 0) or dimension not in (2, 3):
+            raise VolFMapsError(f"a basis is scaled by a positive length factor on a surface or a volume, "
+                                f"got factor {factor} and dimension {dimension}")
+        return Basis(self.functions * factor ** (-dimension / 2), self.evals * factor ** -2.0,
+                     (self.mass * factor ** dimension).tocsr(), (self.stiffness * factor ** (dimension - 2)).tocsr(),
+                     self.kind, self.exact_evals, {**self.info, "scaled_by": factor})
+
     def project(self, values: np.ndarray) -> np.ndarray:
         """Coefficients ``Phi^T A f`` of functions on the vertices.
 

@@ -436,7 +436,9 @@ class MatchResult:
     source_tets, target_tets : TetMesh or None
     source_surface, target_surface : TriMesh
     source_basis, target_basis : Basis
-        The bases ZoomOut worked in.
+        The bases ZoomOut worked in. The target's is taken at the source's size (:meth:`core.basis.Basis.scaled`
+        by ``diagnostics["target_size_factor"]``: its eigenvalues as if the target had the source's area or
+        volume), so that the spectral terms compare the shapes whatever their units; ``C`` maps between these.
     source_embedding, target_embedding : SurfaceEmbedding or None
         Where the input surface's vertices lie on the domain the basis lives on: the tets'
         boundary, or (surface pipeline) the welded, cleaned surface of :func:`surface_domain`.
@@ -877,8 +879,8 @@ def _refine_one_to_one(result: MatchResult, options: MatchOptions, report: Repor
         k = min(k1, k2)
         lbos = result.lbo_bases
         d["fmap_orthogonality"] = fmap_orthogonality(C[:k, :k])
-        d["fmap_laplacian_commutativity"] = fmap_laplacian_commutativity(C[:k, :k], lbos[0].evals[:k],
-                                                                         lbos[1].evals[:k])
+        d["fmap_laplacian_commutativity"] = fmap_laplacian_commutativity(
+            C[:k, :k], lbos[0].evals[:k], lbos[1].evals[:k] * d.get("selection_spectrum_factor", 1.0))
     d["one_to_one"] = {"iterations": len(changed), "changed": [round(c, 5) for c in changed], "seconds": seconds,
                        "candidates": _candidates_used(options, neighbourhoods is not None),
                        "dense_first_round": neighbourhoods is None}
@@ -951,6 +953,11 @@ def selection_score(result: MatchResult) -> float:
 #: in mean target edge lengths) reproduces the target vertex for vertex: same-tet pairs deformed smoothly 0.03-0.21,
 #: the shared surface pairs, meshed or posed differently, 0.52-0.81 (``docs/matching.md``).
 REGISTRATION_EXACT_RESIDUAL = 0.25
+#: A registered candidate scoring within this factor of the best is compared with it by the deformation residual
+#: (:func:`_prefer_registration`): the scores of equally good candidates differ by up to a few percent (FAUST's
+#: sizes 10 and 15: 2%), the registered one's by up to 1.08 x where it is the truth (a body 1.6 x wider) and by
+#: 1.31 x and more where it is not (TOSCA dog, FAUST, horse: 1.31-4.6 x; ``docs/matching.md``, session 31).
+REGISTRATION_SCORE_TIE = 1.15
 #: Size of the initial map each :attr:`MatchOptions.symmetric_starts` twin is refined from.
 SYMMETRIC_START_SIZE = 20
 
@@ -1060,7 +1067,7 @@ def _estimate(source, target, options: MatchOptions, automatic_size: bool, repor
         names += [name for _, _, name in twins]
         scores += [selection_score(r) for _, r, _ in twins]
     best = _prefer_registration(names, [r for _, r in candidates], rank,
-                                lambda i: share(candidates[i][1]) > MIRRORED_SHARE)
+                                lambda i: share(candidates[i][1]) > MIRRORED_SHARE, scores)
     options, first = candidates[best]
     if len(candidates) > 1:
         first.diagnostics["initial_map_selection"] = {
@@ -1103,7 +1110,7 @@ def _estimate(source, target, options: MatchOptions, automatic_size: bool, repor
     return kept, kept_options
 
 
-def _prefer_registration(names: list, results: list, rank, mirrored) -> int:
+def _prefer_registration(names: list, results: list, rank, mirrored, scores: list | None = None) -> int:
     """The kept candidate's index: the lowest by ``rank`` (a key over indices), checked against the registered candidate
     (:attr:`MatchOptions.registered_start`) by :func:`core.registration.deformation_residual`, the mean distance left
     after the best smooth deformation of the source (as many eigenfunctions as the maps have) is fitted to a map.
@@ -1114,11 +1121,14 @@ def _prefer_registration(names: list, results: list, rank, mirrored) -> int:
       alike, the score prefers the most isometric map, not the truth of a stretch or a bend, and the registration
       alone can slide along a surface that lies on itself (a bent box, a twisted square bar); the lowest residual
       was the most accurate candidate on 12 of 12 same-tet pairs (``docs/matching.md``, session 29).
-    - Elsewhere the registered candidate is kept only if it ranks first and no other candidate's map is explained
-      better by a smooth deformation: its own map was fitted to do just that, so a lower residual elsewhere means
-      the registration settled on a wrong fit. Its cycle distance is small by construction (both directions come
-      from one deformation), so the score alone kept such fits: FAUST's tet pair of two poses, 4 of 5 fTetWild
-      draws at 0.57-0.67 x cbrt(volume) against 0.05-0.08 (``docs/matching.md``, session 30).
+    - Elsewhere the registered candidate is kept only if it ranks first, or scores within
+      :data:`REGISTRATION_SCORE_TIE` of the first (``scores``, the candidates' selection scores, given), and no other
+      candidate's map is explained better by a smooth deformation: its own map was fitted to do just that, so a
+      lower residual elsewhere means the registration settled on a wrong fit. Its cycle distance is small by
+      construction (both directions come from one deformation), so the score alone kept such fits: FAUST's tet pair
+      of two poses, 4 of 5 fTetWild draws at 0.57-0.67 x cbrt(volume) against 0.05-0.08 (``docs/matching.md``,
+      session 30). Within the tie a registered map with the lowest residual is kept even if it does not rank first:
+      a body 1.6 x wider, 0.0097 against 0.0225 (session 31).
     """
     best = min(range(len(results)), key=rank)
     if "registered" not in names:
@@ -1126,7 +1136,9 @@ def _prefer_registration(names: list, results: list, rank, mirrored) -> int:
     i = names.index("registered")
     registered = results[i]
     exact = registered.diagnostics.get("registration_residual", np.inf) <= REGISTRATION_EXACT_RESIDUAL
-    if mirrored(i) or not (exact or best == i):
+    near_first = best == i or (scores is not None and not mirrored(best)
+                               and scores[i] <= REGISTRATION_SCORE_TIE * scores[best])
+    if mirrored(i) or not (exact or near_first):
         return best
     lbo = registered.lbo_bases[0]
     functions = lbo.functions[:, :registered.C.shape[1]]
@@ -1143,6 +1155,8 @@ def _prefer_registration(names: list, results: list, rank, mirrored) -> int:
     if exact:
         return int(np.argmin(residuals)) if np.isfinite(min(residuals)) else best
     if residuals[i] <= min(residuals):
+        return i
+    if best != i:
         return best
     return min((j for j in range(len(results)) if j != i), key=rank, default=best)
 
@@ -1183,6 +1197,45 @@ def _start_name(options: MatchOptions) -> str:
     if options.initial_map == "registered":
         return "registered"
     return str(options.k_init) + ("" if options.initial_map == "descriptors" else f" {options.initial_map}")
+
+
+def target_size_factor(source: Basis, target: Basis, dimension: int) -> float:
+    """The length factor that gives the target's domain the source's total mass (area, or volume for
+    ``dimension`` 3): ``(mass_source / mass_target) ** (1 / dimension)``; 1 where a mass is not positive."""
+    masses = [float(b.mass.sum()) for b in (source, target)]
+    if not all(np.isfinite(m) and m > 0 for m in masses):
+        return 1.0
+    return (masses[0] / masses[1]) ** (1.0 / dimension)
+
+
+#: Up to this ratio of lengths, a difference in size between the shapes is read as evidence that they are not
+#: isometric (a widened body, lengthened legs: the creature pairs differ by 1.16-1.26 x); beyond it, as other units.
+SIZE_EVIDENCE = 1.3
+
+
+def selection_spectrum_factor(size: float) -> float:
+    """What the target's eigenvalues, taken at the source's size, are multiplied by in the selection's Laplacian
+    commutativity (:func:`selection_score`): ``size ** 2`` (the target's spectrum at its own size), clamped to
+    ``SIZE_EVIDENCE ** +-2``.
+
+    The candidate maps are computed at one size (:meth:`core.basis.Basis.scaled`), which keeps the spectral terms
+    comparable whatever the units; but at one size the commutativity prefers the most isometric map, and a
+    stretched or widened target is not isometric. At its own size the target's spectrum is off from the
+    source's by the change of area, which lifts every candidate's commutativity by about that much and leaves
+    the cycle distance to decide; on the 12 creature pairs that kept the registered candidate on 5 (summed error
+    0.234) against 3 at one size (0.262; ``docs/matching.md``, session 31). A target more than
+    ``SIZE_EVIDENCE`` x larger or smaller is read as one in other units and counts as that much off.
+    """
+    return float(np.clip(float(size) ** 2, SIZE_EVIDENCE ** -2.0, SIZE_EVIDENCE ** 2.0))
+
+
+def _scaled_mesh(mesh: TriMesh | TetMesh, factor: float) -> TriMesh | TetMesh:
+    """``mesh`` scaled by ``factor`` about the origin (the same object for a factor of 1)."""
+    if factor == 1.0:
+        return mesh
+    if isinstance(mesh, TetMesh):
+        return TetMesh(mesh.vertices * factor, mesh.tets)
+    return TriMesh(mesh.vertices * factor, mesh.faces)
 
 
 def _volume_initial_map(source, target, options: MatchOptions, bases: list, surfaces: list, on_surface,
@@ -1294,6 +1347,13 @@ def _match_once(
         options = replace(options, k_final=n_eigen,
                           k_init=None if options.k_init is None else min(options.k_init, n_eigen))
     lbos = _eigenbases(domains, n_eigen, options, report, cache, hits)
+    # the spectral terms compare two shapes of one size: the target's basis as if it had the source's area
+    # (volume), so a target in other units (cm against m) matches as one in the same units
+    dimension = 3 if isinstance(domains[0], TetMesh) else 2
+    size = target_size_factor(lbos[0], lbos[1], dimension)
+    lbos = [lbos[0], lbos[1].scaled(size, dimension)]
+    spectral_domains = [domains[0], _scaled_mesh(domains[1], size)]
+    spectrum_factor = selection_spectrum_factor(size)
     lap("eigenbasis")
     bases = [_zoom_basis(b, d.vertices, options) for b, d in zip(lbos, domains)]
     k_final = min(options.k_final, bases[0].size, bases[1].size)
@@ -1344,7 +1404,7 @@ def _match_once(
             # the candidates of multi_start share one computation at their largest size (a map's operators are
             # the leading block of a larger one's)
             k_ops = max(k0, *MULTI_START_SIZES) if options.multi_start and options.correspondence == "auto" else k0
-            orient = [_orientation_ops(domains[c], lbos[c], descr[c], k0, k_ops, cache) for c in (0, 1)]
+            orient = [_orientation_ops(spectral_domains[c], lbos[c], descr[c], k0, k_ops, cache) for c in (0, 1)]
         terms = fmap_energy_terms(lbos[0], lbos[1], descr[0], descr[1], k0, k0, orient[0], orient[1])
         weights = replace(options.weights, orientation=options.orientation_weight)
         C0 = optimize_fmap(terms, constant_column(lbos[0], lbos[1], k0), weights, report=report)
@@ -1429,8 +1489,10 @@ def _match_once(
         map_size_lowered=lowered,
         fmap_orthogonality=fmap_orthogonality(C_lbo),
         fmap_laplacian_commutativity=fmap_laplacian_commutativity(
-            C_lbo, lbos[0].evals[:k_lbo], lbos[1].evals[:k_lbo]
+            C_lbo, lbos[0].evals[:k_lbo], lbos[1].evals[:k_lbo] * spectrum_factor
         ),
+        target_size_factor=size,
+        selection_spectrum_factor=spectrum_factor,
         options=options.to_dict(),
     )
     if registered is not None:

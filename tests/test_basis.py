@@ -81,3 +81,20 @@ def test_signs_follow_the_fixed_reference_functions(ball):
     R = reference_functions(ball.n_vertices, 12)
     dots = np.einsum("ij,ij->j", lbo.functions[:, 1:], lbo.mass @ R[:, 1:])
     assert (dots > 0).all()
+
+
+@pytest.mark.parametrize("dimension", [2, 3])
+def test_a_scaled_basis_is_the_basis_of_the_scaled_mesh(ball, dimension):
+    """Basis.scaled(f, d) against an eigen-solve on the mesh scaled by f: eigenvalues f^-2, functions f^(-d/2),
+    mass f^d, stiffness f^(d-2) (the cotangent weights of a surface do not change)."""
+    mesh = ball if dimension == 3 else ball.boundary.surface
+    f = 3.0
+    moved = TetMesh(mesh.vertices * f, mesh.tets) if dimension == 3 else type(mesh)(mesh.vertices * f, mesh.faces)
+    direct, scaled = eigen_basis(moved, 12), eigen_basis(mesh, 12).scaled(f, dimension)
+    assert np.allclose(scaled.evals, direct.evals, rtol=1e-8, atol=1e-12)
+    assert np.abs(np.abs(scaled.functions) - np.abs(direct.functions)).max() < 1e-8 * np.abs(direct.functions).max()
+    assert np.allclose(scaled.mass.toarray(), direct.mass.toarray(), rtol=1e-12)
+    assert abs(scaled.stiffness - direct.stiffness).max() < 1e-9 * abs(direct.stiffness).max()
+    assert scaled.info["scaled_by"] == f
+    with pytest.raises(VolFMapsError, match="positive length factor"):
+        eigen_basis(mesh, 4).scaled(0.0, dimension)

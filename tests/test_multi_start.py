@@ -10,7 +10,7 @@ import pytest
 from scipy.spatial import cKDTree
 
 from core import MatchOptions, TetMesh, TriMesh, VolFMapsError, match, metrics
-from core.pipeline import MULTI_START_SIZES
+from core.pipeline import MULTI_START_SIZES, REGISTRATION_SCORE_TIE
 from core.pointmap import farthest_point_sampling
 from core.shapes import creature, fibonacci_sphere
 
@@ -41,7 +41,7 @@ def test_fibonacci_sphere_is_a_closed_outward_sphere():
 
 def test_the_kept_initial_map_is_the_most_self_consistent_and_fixes_a_widened_body(source):
     """Body 1.6 x as wide: measured 0.0097 (kept the registered start, the source deformed onto the target where it
-    lies; 0.0226 with the spatial start before it, 0.0286 from the 10 x 10 one without either); a 40 x 40 start
+    lies; 0.0225 with the spatial start before it, 0.0284 from the 10 x 10 one without either); a 40 x 40 start
     with the mirrored retry, 0.053."""
     target, truth = _target(source, torso_width=1.6)
     cache: dict = {}
@@ -49,10 +49,13 @@ def test_the_kept_initial_map_is_the_most_self_consistent_and_fixes_a_widened_bo
     selection = best.diagnostics["initial_map_selection"]
     assert sorted(int(k) for k in selection if k.isdigit()) == sorted(MULTI_START_SIZES)
     assert "20 spatial" in selection and "registered" in selection and len(selection) == len(MULTI_START_SIZES) + 2
-    unmirrored = {k: v["laplacian_commutativity"] * v["cycle_distance"] for k, v in selection.items()
-                  if v["orientation_reversed"] <= metrics.MIRRORED_SHARE}
-    # meshed differently, the registration does not reproduce the target vertex for vertex: the plain rule decides
-    assert best.diagnostics["initial_map_kept"] == min(unmirrored, key=unmirrored.get)
+    unmirrored = {k: v["score"] for k, v in selection.items() if v["orientation_reversed"] <= metrics.MIRRORED_SHARE}
+    # meshed differently, the registration does not reproduce the target vertex for vertex; it scores within the tie
+    # of the best (1.08 x) and a smooth deformation explains its map best, so it is kept
+    assert best.diagnostics["initial_map_kept"] == "registered"
+    assert unmirrored["registered"] <= REGISTRATION_SCORE_TIE * min(unmirrored.values())
+    residuals = {k: selection[k]["deformation_residual"] for k in unmirrored}
+    assert residuals["registered"] == min(residuals.values())
     timings = best.diagnostics["timings"]  # the wall time of all candidates encloses the kept one's stages
     assert timings["all_candidates"] >= timings["eigenbasis"] + timings["initial_map"] + timings["zoomout"]
     single = match(source[0], target, MatchOptions(transfer_volume=False, multi_start=False), cache=cache)
@@ -192,3 +195,32 @@ def test_the_volume_start_on_surfaces_tetrahedralises_each_shape_once(monkeypatc
     assert len(runs) == 2  # 4 before the start waited for the background's tets
     assert r.transferred_volume.n_vertices == r.source_tets.n_vertices
     assert r.diagnostics["flipped_tets"] == 0
+
+
+def test_a_target_in_other_units_gets_the_same_map(source):
+    """The target 100 x larger and moved (centimetres against metres): the spectral terms compare the shapes at one
+    size, so the map is the one of the target as it was. Measured: 0.0205 both ways, every vertex the same map;
+    0.39 before the target's basis was brought to the source's area. The candidates that read where the shapes lie
+    are off, so that every estimate here is spectral."""
+    target, truth = _target(source, limb_length=1.3)
+    options = MatchOptions(transfer_volume=False, registered_start=False, spatial_start=False)
+    as_is = match(source[0], target, options)
+    other_units = match(source[0], TriMesh(target.vertices * 100.0 + [3.0, -2.0, 40.0], target.faces), options)
+    assert _error(as_is, source, truth) < 0.03
+    assert (other_units.surface_map == as_is.surface_map).mean() > 0.99
+    assert _error(other_units, source, truth) < 1.05 * _error(as_is, source, truth)
+
+
+def test_a_tet_pair_in_other_units_gets_the_same_volume_map():
+    """The paper's volume pipeline (6 landmarks) on a bent bar whose target is 0.01 x as large: the same volume map."""
+    from core.shapes import twisted_bar
+
+    rest, bent = twisted_bar((12, 3, 3), twist=0.5, bend=np.pi / 3)
+    ids = farthest_point_sampling(rest.boundary.surface.vertices, 6)  # one tet mesh: the truth is the identity
+    options = MatchOptions.paper(transfer_volume=False, n_eigen=40, k_final=30, correspondence="landmarks",
+                                 landmarks=np.column_stack([ids, ids]))
+    as_is = match(rest, bent, options)
+    other_units = match(rest, TetMesh(bent.vertices * 0.01, bent.tets), options)
+    error = np.linalg.norm(rest.vertices[as_is.volume_map] - rest.vertices, axis=1).mean()
+    assert error < 0.05 * np.cbrt(rest.volume)
+    assert (other_units.volume_map == as_is.volume_map).mean() > 0.99
