@@ -955,8 +955,9 @@ def selection_score(result: MatchResult) -> float:
 REGISTRATION_EXACT_RESIDUAL = 0.25
 #: A registered candidate scoring within this factor of the best is compared with it by the deformation residual
 #: (:func:`_prefer_registration`): the scores of equally good candidates differ by up to a few percent (FAUST's
-#: sizes 10 and 15: 2%), the registered one's by up to 1.08 x where it is the truth (a body 1.6 x wider) and by
-#: 1.31 x and more where it is not (TOSCA dog, FAUST, horse: 1.31-4.6 x; ``docs/matching.md``, session 31).
+#: sizes 10 and 15: 2%), the registered one's by 1.00-1.12 x where it is the truth (creatures widened or with legs
+#: shortened) and by 1.31 x and more where it is not (TOSCA dog, FAUST, horse: 1.31-4.6 x; ``docs/matching.md``,
+#: session 31).
 REGISTRATION_SCORE_TIE = 1.15
 #: Size of the initial map each :attr:`MatchOptions.symmetric_starts` twin is refined from.
 SYMMETRIC_START_SIZE = 20
@@ -1222,9 +1223,10 @@ def selection_spectrum_factor(size: float) -> float:
     comparable whatever the units; but at one size the commutativity prefers the most isometric map, and a
     stretched or widened target is not isometric. At its own size the target's spectrum is off from the
     source's by the change of area, which lifts every candidate's commutativity by about that much and leaves
-    the cycle distance to decide; on the 12 creature pairs that kept the registered candidate on 5 (summed error
-    0.234) against 3 at one size (0.262; ``docs/matching.md``, session 31). A target more than
-    ``SIZE_EVIDENCE`` x larger or smaller is read as one in other units and counts as that much off.
+    the cycle distance to decide: a body 1.6 x wider has its registered candidate (the truth) at 1.08 x the best
+    score read so, 1.37 x at one size. With :data:`REGISTRATION_SCORE_TIE`, the 12 creature pairs sum to 0.181
+    against 0.262 at one size (``docs/matching.md``, session 31). A target more than ``SIZE_EVIDENCE`` x larger or
+    smaller is read as one in other units and counts as that much off.
     """
     return float(np.clip(float(size) ** 2, SIZE_EVIDENCE ** -2.0, SIZE_EVIDENCE ** 2.0))
 
