@@ -633,3 +633,18 @@ def test_rig_retargets_between_characters_of_different_proportions(scene, ext):
     assert report["weights_sum_to_one"] >= 0.99
     rig = bpy.data.objects[f"{source.name}_rig_on_{target.name}"]
     assert [b.name for b in rig.data.bones] == list(demo_rig.BONES)
+
+
+def test_a_target_in_other_units_is_matched_at_the_source_size(scene, ext):
+    """A target object scaled 100 x (an import in centimetres): the report records the size factor, and the
+    identity map is the same as at one size."""
+    src = add_sphere("Src")
+    tgt = add_sphere("Big", location=(300, 0, 0), scale=(100, 130, 80))
+    bpy.context.view_layer.update()
+    s = scene.volfmaps
+    s.source, s.target = src, tgt
+    s.correspondence, s.preset, s.n_eigen, s.k_final = "identity", "draft", 40, 30
+    assert bpy.ops.volfmaps.match() == {"FINISHED"}
+    report = json.loads(s.last_report)
+    assert 0.009 < report["target_size_factor"] < 0.011  # the area ratio of the deformed sphere, to the 1/2 power
+    assert report["flipped_tets"] == 0

@@ -11,7 +11,7 @@ from bpy.props import BoolProperty, EnumProperty, StringProperty
 
 from ..core import map_confidence, match, tetrahedralize, transfer_points, transfer_weights, wrap, wrap_defects
 from ..core.metrics import MIRRORED_SHARE
-from ..core.pipeline import mesh_digest, tetrahedralize_key
+from ..core.pipeline import SIZE_EVIDENCE, mesh_digest, tetrahedralize_key
 from ..core.transfer import weighted_lstsq
 from . import state
 from .bridge import (
@@ -202,6 +202,7 @@ class _PairOperator(AsyncOperatorMixin):
             "mirrored_retry": d.get("mirrored_retry"),
             "main_parts_only": d.get("main_parts_only", False),
             "map_size_lowered": d.get("map_size_lowered"),
+            "target_size_factor": d.get("target_size_factor"),
         })
         lowered = d.get("map_size_lowered")
         if lowered and not reused:
@@ -232,6 +233,10 @@ class VOLFMAPS_OT_match(_PairOperator, bpy.types.Operator):
         if d.get("main_parts_only"):
             self.report({"INFO"}, "the meshes have different numbers of loose pieces: matched their largest pieces; "
                                   "the other pieces follow the nearest point of the body")
+        size = d.get("target_size_factor")
+        if size and not 1.0 / SIZE_EVIDENCE <= size <= SIZE_EVIDENCE:
+            self.report({"INFO"}, f"{payload['target']} is {1.0 / size:.3g} x the size of {payload['source']}: "
+                                  "matched at the source's size, as if in other units")
         target = bpy.data.objects[payload["target"]]
         if target.library is None and target.data.library is None:  # a linked mesh is not written to
             write_confidence(target, result)
