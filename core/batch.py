@@ -161,7 +161,8 @@ def run_pair(pair: Pair, out: str, options: dict | None = None, cache_dir: str |
     report = {**entry, "source": pair.source, "target": pair.target, "correspondence": pair.correspondence}
     if result is not None:
         keep = ("timings", "sizes", "flipped_tets", "surface_orientation_reversed", "fmap_orthogonality",
-                "fmap_laplacian_commutativity", "map_cycle_distance", "proxy", "options", "total_seconds")
+                "fmap_laplacian_commutativity", "map_cycle_distance", "target_size_factor", "proxy", "options",
+                "total_seconds")
         report["diagnostics"] = jsonable({k: result.diagnostics[k] for k in keep if k in result.diagnostics})
     _write_atomic(folder / "report.json", lambda p: p.write_text(json.dumps(jsonable(report), indent=2)))
     return entry
