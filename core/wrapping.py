@@ -142,7 +142,35 @@ def wrap(
         P = solver.solve(b + pull_w[:, None] * start)
         P = _onto(P, source.faces, locator, target)
     report(1.0, "wrap done")
-    return TriMesh(P, source.faces)
+    return TriMesh(_apart(P, source.faces, source.vertices, target), source.faces)
+
+
+def _apart(projected: np.ndarray, faces: np.ndarray, rest: np.ndarray, target: TriMesh) -> np.ndarray:
+    """``projected`` with every vertex the projection put onto another one (closer than 1e-9 of the target's
+    diagonal: two vertices snapped to one target corner, FAUST with 5 landmarks) but apart on the source moved to
+    the target point closest to halfway towards its neighbours' centroid, so no face of the wrap collapses."""
+    from scipy.spatial import cKDTree
+
+    from .tetrahedralize import locate_on_surface
+
+    diagonal = float(np.linalg.norm(np.ptp(target.vertices, axis=0))) or 1.0
+    pairs = cKDTree(projected).query_pairs(1e-9 * diagonal, output_type="ndarray")
+    if len(pairs):  # vertices that coincide on the source already (an unwelded export) stay together
+        scale = float(np.linalg.norm(np.ptp(rest, axis=0))) or 1.0
+        pairs = pairs[np.linalg.norm(rest[pairs[:, 0]] - rest[pairs[:, 1]], axis=1) > 1e-9 * scale]
+    if not len(pairs):
+        return projected
+    moved = np.unique(pairs.max(axis=1))
+    n = len(projected)
+    edges = np.concatenate([faces[:, [0, 1]], faces[:, [1, 2]], faces[:, [2, 0]]])
+    rows, cols = np.r_[edges[:, 0], edges[:, 1]], np.r_[edges[:, 1], edges[:, 0]]
+    adjacency = sp.coo_matrix((np.ones(len(rows)), (rows, cols)), shape=(n, n)).tocsr()[moved]
+    degree = np.maximum(np.asarray(adjacency.sum(axis=1)).ravel(), 1.0)
+    centroid = (adjacency @ projected) / degree[:, None]
+    face, weights, _ = locate_on_surface(0.5 * (projected[moved] + centroid), target)
+    out = projected.copy()
+    out[moved] = np.einsum("mk,mkd->md", weights, target.vertices[target.faces[face]])
+    return out
 
 
 def _onto(P: np.ndarray, faces: np.ndarray, locator, target: TriMesh) -> np.ndarray:

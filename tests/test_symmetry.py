@@ -73,7 +73,7 @@ def test_the_symmetric_twin_matches_a_twisted_square_bar_exactly():
     assert selection[twin[0]]["score"] == pytest.approx(truth, rel=0.01)
     assert selection[twin[0]]["score"] <= 1.0001 * min(v["score"] for v in selection.values())
     kept = default.diagnostics["initial_map_kept"]
-    assert selection[kept]["score"] == min(v["score"] for v in selection.values())
+    assert selection[kept]["score"] == pytest.approx(min(v["score"] for v in selection.values()), rel=1e-9)
     assert error(default) < 0.01
     assert default.diagnostics["flipped_tets"] == 0
     without = match(rest, bent, MatchOptions(symmetric_starts=False), cache=cache)
