@@ -162,7 +162,7 @@ def _apart(projected: np.ndarray, faces: np.ndarray, rest: np.ndarray, target: T
         return projected
     moved = np.unique(pairs.max(axis=1))
     n = len(projected)
-    edges = np.concatenate([faces[:, [0, 1]], faces[:, [1, 2]], faces[:, [2, 0]]])
+    edges = TriMesh(projected, faces).edges()
     rows, cols = np.r_[edges[:, 0], edges[:, 1]], np.r_[edges[:, 1], edges[:, 0]]
     adjacency = sp.coo_matrix((np.ones(len(rows)), (rows, cols)), shape=(n, n)).tocsr()[moved]
     degree = np.maximum(np.asarray(adjacency.sum(axis=1)).ravel(), 1.0)
