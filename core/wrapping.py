@@ -2,11 +2,12 @@
 
 The surface correspondence alone snaps every source vertex onto a target vertex, so several source vertices
 land on one point and faces collapse or flip. :func:`wrap` starts from those images (each source vertex's
-matched point on the target surface) and relaxes the mesh with an as-rigid-as-possible energy (Sorkine and
-Alexa 2007) against the source's own shape, scaled to the target's area, with a soft pull towards the
-images, projecting every vertex back onto the target surface after each step (onto the closest face that
-faces the same way as the vertex, so thin parts such as fingers do not swap sides): the result follows the target
-smoothly, keeps the source's proportions locally and lies on the target surface.
+matched point on the target surface; an image that faces against the way its neighbourhood turns the source, on
+the facing side of the next finger, is first moved back to the near side, :func:`facing_images`) and relaxes the
+mesh with an as-rigid-as-possible energy (Sorkine and Alexa 2007) against the source's own shape, scaled to the
+target's area, with a soft pull towards the images, projecting every vertex back onto the target surface after each
+step (onto the closest face that faces the same way as the vertex, so thin parts such as fingers do not swap sides):
+the result follows the target smoothly, keeps the source's proportions locally and lies on the target surface.
 """
 
 from __future__ import annotations
@@ -22,7 +23,15 @@ from .placement import boundary_positions
 from .progress import CancelFlag, ProgressCallback, Reporter
 from .tetrahedralize import SurfaceLocator
 
-__all__ = ["wrap", "wrap_defects", "wrap_quality", "COLLAPSED_SHARE"]
+__all__ = ["wrap", "wrap_defects", "wrap_quality", "facing_images", "COLLAPSED_SHARE", "FACING_RINGS",
+           "FACING_CANDIDATES"]
+
+#: Rings of the source mesh over which :func:`facing_images` averages the rotation that carries each vertex's
+#: neighbourhood onto its images (FAUST 089 -> 090, six maps: the wrap's flipped faces from 0.68-1.25% to 0.24-0.54%
+#: with 10 rings and 32 candidates, against 0.47-1.07% with 5 rings and 16; ``docs/matching.md``).
+FACING_RINGS = 10
+#: Nearest target vertices :func:`facing_images` searches for one that faces the way the source vertex does.
+FACING_CANDIDATES = 32
 
 #: A wrapped face counts as collapsed when its area is below this share of its own area on the source, the source
 #: scaled to the target's area (:func:`wrap_defects`).
@@ -74,6 +83,70 @@ def _rotations(covariance: np.ndarray) -> np.ndarray:
     return R
 
 
+def _covariances(P: np.ndarray, edges: np.ndarray, w: np.ndarray, e_rest: np.ndarray) -> np.ndarray:
+    """(n, 3, 3) weighted covariances of each vertex's rest edges (e, 3) with their current ones in ``P`` (n, 3)."""
+    e_cur = P[edges[:, 1]] - P[edges[:, 0]]
+    outer = w[:, None, None] * e_rest[:, :, None] * e_cur[:, None, :]  # (e, 3, 3)
+    cov = np.zeros((len(P), 3, 3))
+    for end in (0, 1):
+        np.add.at(cov, edges[:, end], outer)
+    return cov
+
+
+def facing_images(source: TriMesh, target: TriMesh, images: np.ndarray, rings: int = FACING_RINGS,
+                  candidates: int = FACING_CANDIDATES) -> np.ndarray:
+    """``images`` with every target vertex that faces against its source vertex replaced by a near one that does not.
+
+    A spectral map cannot tell the two sides of a thin gap apart (the facing sides of two fingers, 1-5 mm apart on
+    FAUST): it sends some vertices of one finger to the facing side of the next, and a wrap pulled there folds the
+    mesh across the gap, every face of the strip flipped against the truth while lying flat on the target. The
+    rotation that carries a vertex's neighbourhood (``rings`` rings, where most images are right) onto its images
+    turns the vertex's source normal into the normal its image should have; an image whose target normal opposes it
+    is moved to the nearest of its ``candidates`` nearest target vertices whose normal agrees.
+
+    Parameters
+    ----------
+    source, target : TriMesh
+    images : (source.n_vertices,) int ndarray
+        For each source vertex a target vertex.
+    rings : int
+    candidates : int
+
+    Returns
+    -------
+    (source.n_vertices,) int ndarray
+        The images, those facing the wrong way replaced (kept where no candidate faces the right way). A target
+        oriented inside out against the source (most images facing against) is judged with its normals reversed.
+    """
+    images = np.asarray(images, dtype=np.int64)
+    n = source.n_vertices
+    edges, w = _edge_weights(source.vertices, source.faces)
+    if not len(edges) or rings < 0:
+        return images
+    e_rest = source.vertices[edges[:, 1]] - source.vertices[edges[:, 0]]
+    cov = _covariances(target.vertices[images], edges, w, e_rest).reshape(n, 9)
+    ring = sp.coo_matrix((np.ones(2 * len(edges)), (edges.ravel(), edges[:, ::-1].ravel())), shape=(n, n)).tocsr()
+    for _ in range(int(rings)):
+        cov = ring @ cov + cov
+    predicted = np.einsum("nij,nj->ni", _rotations(cov.reshape(n, 3, 3)), vertex_normals(source.vertices, source.faces))
+    target_normals = vertex_normals(target.vertices, target.faces)
+    facing = np.einsum("ij,ij->i", predicted, target_normals[images])
+    if np.count_nonzero(facing < 0) > np.count_nonzero(facing > 0):
+        target_normals, facing = -target_normals, -facing
+    wrong = np.flatnonzero(facing < 0)
+    if not len(wrong):
+        return images
+    from scipy.spatial import cKDTree
+
+    k = int(min(max(candidates, 1), target.n_vertices))
+    _, near = cKDTree(target.vertices).query(target.vertices[images[wrong]], k=k)
+    near = np.asarray(near).reshape(len(wrong), k)
+    agrees = np.einsum("mkd,md->mk", target_normals[near], predicted[wrong]) > 0
+    out = images.copy()
+    out[wrong] = np.where(agrees.any(axis=1), near[np.arange(len(wrong)), agrees.argmax(axis=1)], images[wrong])
+    return out
+
+
 def wrap(
     result,
     *,
@@ -109,7 +182,7 @@ def wrap(
         raise VolFMapsError("the match has no source-to-target map for every source vertex: run core.match again")
     if not (np.isfinite(pull) and pull >= 0 and int(iterations) >= 0):
         raise VolFMapsError("wrap needs iterations >= 0 and a finite pull >= 0")
-    start = boundary_positions(source.vertices, source, target, images)
+    start = boundary_positions(source.vertices, source, target, facing_images(source, target, images))
     scale = np.sqrt(target.area / max(source.area, 1e-300))
     rest = source.vertices * scale
     edges, w = _edge_weights(rest, source.faces)
@@ -129,12 +202,7 @@ def wrap(
     locator = SurfaceLocator(target)
     for it in range(int(iterations)):
         report(it / max(int(iterations), 1), f"wrap: relaxing ({it + 1}/{iterations})")
-        e_cur = P[edges[:, 1]] - P[edges[:, 0]]
-        outer = w[:, None, None] * e_rest[:, :, None] * e_cur[:, None, :]  # (e, 3, 3)
-        cov = np.zeros((n, 3, 3))
-        for end in (0, 1):
-            np.add.at(cov, edges[:, end], outer)
-        R = _rotations(cov)
+        R = _rotations(_covariances(P, edges, w, e_rest))
         rotated = 0.5 * np.einsum("eij,ej->ei", R[edges[:, 0]] + R[edges[:, 1]], e_rest) * w[:, None]
         b = np.zeros((n, 3))
         np.add.at(b, edges[:, 1], rotated)

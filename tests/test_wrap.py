@@ -7,8 +7,8 @@ from conftest import data_file
 from core import MatchOptions, TriMesh, match, read_mesh, wrap, wrap_defects
 from core.errors import VolFMapsError
 from core.pointmap import farthest_point_sampling
-from core.shapes import icosphere
-from core.wrapping import wrap_quality
+from core.shapes import box_surface, icosphere
+from core.wrapping import facing_images, wrap_quality
 
 
 def _normals(mesh):
@@ -35,8 +35,10 @@ def test_wrap_on_faust_removes_most_collapses_and_flips():
     (30 steps, normal-aware projection) the error is 0.0081 m and 0.24-0.41% of the faces flip (1.4% with the old
     12 steps and nearest-point projection), every vertex on the surface, the closest pair 3.9e-5 of the
     diagonal apart: issue 12's bars (0.015 m, 1e-3, 1e-5, 0.5%). Since session 31 (the target's basis at the source's
-    size) the map is 0.0079 m off and the wrap flips 1.01% of the faces: above issue 12's 0.5%, a known regression;
-    two vertices the projection put on one point are moved apart on the surface (the closest pair 3.9e-5)."""
+    size) the map is 0.0079 m off and the wrap flipped 1.01% of the faces: a strip of one hand's fingers sent by the
+    map to the facing side of the next finger. Images that face against their neighbourhood's rotation are re-snapped
+    (``facing_images``): 0.33% since session 32. Two vertices the projection put on one point are moved apart on the
+    surface (the closest pair 3.9e-5)."""
     folder = data_file("surface/faust/tr_reg_089.off").parent
     src, tgt = read_mesh(folder / "tr_reg_089.off"), read_mesh(folder / "tr_reg_090.off")
     lm = farthest_point_sampling(tgt.vertices, 5)
@@ -48,7 +50,7 @@ def test_wrap_on_faust_removes_most_collapses_and_flips():
     assert r.diagnostics["one_to_one"]["iterations"] >= 1
     assert before["min_vertex_distance"] > 0.0 and before["flipped_faces"] > 0.03
     assert after["max_surface_distance"] < 1e-3 and after["min_vertex_distance"] > 1e-5
-    assert after["flipped_faces"] <= 0.011  # 0.41% until session 31, 1.01% since (docs/matching.md: not fixed)
+    assert after["flipped_faces"] <= 0.005  # issue 12's bar; 0.33% (0.41% until session 31, 1.01% in it)
     error = np.linalg.norm(wrapped.vertices - tgt.vertices, axis=1).mean()
     assert error < 0.0100
 
@@ -96,3 +98,19 @@ def test_wrap_defects_finds_a_flipped_and_a_collapsed_face():
     assert wrap_defects(TriMesh(vertices * 2.0, faces), target)[-1]  # without the source it counts as collapsed
     with pytest.raises(VolFMapsError, match="same faces"):
         wrap_defects(target, target, TriMesh(sphere.vertices, flipped))
+
+
+def test_images_sent_across_a_thin_gap_are_brought_back_to_the_side_that_faces_right():
+    """A slab 0.05 thick: 25 vertices in the middle of its top sent to the bottom vertex under them (what a spectral
+    map does between two fingers) face against their neighbourhood's rotation and come back, each to the vertex
+    above it; every other image is kept, and a target oriented inside out is judged with its normals reversed."""
+    slab = box_surface((2.0, 2.0, 0.05), 8)
+    V = slab.vertices
+    top = np.flatnonzero((V[:, 2] > 0.049) & (np.abs(V[:, 0] - 1) < 0.6) & (np.abs(V[:, 1] - 1) < 0.6))
+    below = np.argmin(np.linalg.norm(V[top][:, None] * [1, 1, 0] - V[None], axis=2), axis=1)
+    assert len(top) == 25 and np.all(V[below, 2] == 0)
+    images = np.arange(slab.n_vertices)
+    images[top] = below
+    assert np.array_equal(facing_images(slab, slab, images), np.arange(slab.n_vertices))
+    inside_out = TriMesh(V, slab.faces[:, ::-1])
+    assert np.array_equal(facing_images(slab, inside_out, np.arange(slab.n_vertices)), np.arange(slab.n_vertices))
