@@ -166,9 +166,11 @@ def assignment_map(
 def linear_assignment(cost: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
     """Minimum-cost assignment of a dense cost matrix, as :func:`scipy.optimize.linear_sum_assignment`.
 
-    Solved by lapx's ``lapjvh`` (a Jonker-Volgenant solver) when it is installed, else by SciPy. Both find
-    an optimum; on FAUST's 6,890 x 6,890 spectral costs the same one, in 4.0 s against 6.9 s (``lapjvh``
-    precision native; ``docs/matching.md``).
+    Square costs are solved by lapx's ``lapjvh`` (a Jonker-Volgenant solver) when it is installed, the others and
+    all without it by SciPy. Both find an optimum; on FAUST's 6,890 x 6,890 spectral costs the same one, in 4.0 s
+    against 6.9 s (``lapjvh`` precision native; ``docs/matching.md``), but ``lapjvh`` pads a rectangular cost to a
+    square one: on the eight 861 x 454-1,898 blocks of FAUST's registered candidate (:func:`nearby_assignment`) it
+    took 5.1 s against SciPy's 1.1 s, for the same assignments.
 
     Parameters
     ----------
@@ -184,10 +186,10 @@ def linear_assignment(cost: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
     if not np.isfinite(cost).all():  # lapjvh's result is undefined on them; SciPy's error names no cause
         raise VolFMapsError("the one-to-one assignment got non-finite costs (a NaN or infinite spectral "
                             "embedding: check the meshes for degenerate parts, or set bijective_iterations=0)")
-    if _lapjvh is None or min(cost.shape) == 0:
+    if _lapjvh is None or min(cost.shape) == 0 or cost.shape[0] != cost.shape[1]:
         rows, cols = linear_sum_assignment(cost)
         return rows.astype(np.int64), cols.astype(np.int64)
-    rows, cols = _lapjvh(cost, extend_cost=cost.shape[0] != cost.shape[1], return_cost=False)
+    rows, cols = _lapjvh(cost, return_cost=False)
     rows, cols = np.asarray(rows, dtype=np.int64), np.asarray(cols, dtype=np.int64)
     order = np.argsort(rows, kind="stable")
     return rows[order], cols[order]

@@ -136,7 +136,9 @@ class MatchOptions:
         product of its Laplacian commutativity and its cycle distance (:func:`core.metrics.cycle_distance`)
         (default True; False in :meth:`paper`). On FAUST, FAUST_r, TOSCA dog, TOSCA horse and cat -> lion this
         picks the most accurate candidate or one within 0.0003 of it (measured with the orientation term 0.01;
-        cat -> lion: 0.197 with 20 and 40 only -> 0.0505; ``docs/matching.md``).
+        cat -> lion: 0.197 with 20 and 40 only -> 0.0505; ``docs/matching.md``). The candidates are ranked after a
+        ZoomOut on :data:`DRAFT_SAMPLES` target samples and only the kept one is refined by the full ZoomOut again:
+        on the 17 pairs measured the same candidate or one within 0.0007 of it, and FAUST 3 s faster.
     spatial_start : bool
         With ``multi_start``: one more candidate, a :data:`SPATIAL_START_SIZE` x :data:`SPATIAL_START_SIZE` map
         from where the shapes lie (``initial_map="spatial"``), ranked with the others by the same rule (default
@@ -962,6 +964,11 @@ REGISTRATION_SCORE_TIE = 1.15
 #: Size of the initial map each :attr:`MatchOptions.symmetric_starts` twin is refined from.
 SYMMETRIC_START_SIZE = 20
 
+#: With several candidates (:attr:`MatchOptions.multi_start`), each is ranked after a ZoomOut on this many
+#: farthest-point samples of the target (``zoomout="fast"``), and only the kept one is refined by the full ZoomOut
+#: again from its initial map; 0 ranks full maps. Targets of at most this many vertices are ranked on full maps.
+DRAFT_SAMPLES = 1500
+
 #: Sizes of the volume's initial maps behind :attr:`MatchOptions.volume_start`'s candidates; the surface basis
 #: takes the volume's map at the same size.
 VOLUME_START_SIZES = (20,)
@@ -1052,7 +1059,19 @@ def _estimate(source, target, options: MatchOptions, automatic_size: bool, repor
             and options.space == "surface" and isinstance(source, TetMesh):
         starts += [replace(options, k_init=max(2, min(k, options.k_final, options.n_eigen)), initial_map="volume")
                    for k in VOLUME_START_SIZES]
-    candidates = [(o, once(o, f"initial map {_start_name(o)}: ")) for o in starts]
+    draft = bool(DRAFT_SAMPLES) and len(starts) > 1 and options.zoomout == "full" \
+        and target.n_vertices > DRAFT_SAMPLES  # a smaller target's draft would be its full ZoomOut
+    started_from: dict[int, np.ndarray] = {}
+
+    def ranked(opts: MatchOptions, message: str = "", start_map: np.ndarray | None = None) -> MatchResult:
+        if draft and opts.initial_map != "registered":  # the registration's maps have no ZoomOut to draft
+            opts = replace(opts, zoomout="fast", fast_samples=DRAFT_SAMPLES)
+        r = once(opts, message, start_map)
+        if start_map is not None:
+            started_from[id(r)] = start_map
+        return r
+
+    candidates = [(o, ranked(o, f"initial map {_start_name(o)}: ")) for o in starts]
     names = [_start_name(o) for o in starts]
 
     def share(r: MatchResult) -> float:  # a collapsed map (nan: no face keeps a proper image) counts as mirrored
@@ -1063,13 +1082,18 @@ def _estimate(source, target, options: MatchOptions, automatic_size: bool, repor
         return share(candidates[i][1]) > MIRRORED_SHARE, scores[i]
 
     if len(candidates) > 1 and automatic and options.symmetric_starts:
-        twins = _symmetric_twins(candidates, once)
+        twins = _symmetric_twins(candidates, ranked)
         candidates += [(o, r) for o, r, _ in twins]
         names += [name for _, _, name in twins]
         scores += [selection_score(r) for _, r, _ in twins]
     best = _prefer_registration(names, [r for _, r in candidates], rank,
                                 lambda i: share(candidates[i][1]) > MIRRORED_SHARE, scores)
     options, first = candidates[best]
+    if draft and first.diagnostics["options"]["zoomout"] != options.zoomout:  # ranked on a draft: refine it fully
+        drafted = first
+        first = once(options, f"kept map {names[best]}: ", started_from.get(id(drafted)))
+        first.diagnostics["draft_ranking"] = {"samples": DRAFT_SAMPLES,
+                                              "seconds": drafted.diagnostics["total_seconds"]}
     if len(candidates) > 1:
         first.diagnostics["initial_map_selection"] = {
             name: {

@@ -224,3 +224,21 @@ def test_a_tet_pair_in_other_units_gets_the_same_volume_map():
     error = np.linalg.norm(rest.vertices[as_is.volume_map] - rest.vertices, axis=1).mean()
     assert error < 0.05 * np.cbrt(rest.volume)
     assert (other_units.volume_map == as_is.volume_map).mean() > 0.99
+
+
+def test_candidates_are_ranked_on_drafts_and_the_kept_one_is_refined_fully(source, monkeypatch):
+    """Each candidate is ranked after a ZoomOut on DRAFT_SAMPLES target samples; the kept one is refined again by the
+    full ZoomOut from its initial map. On a creature with legs 1.3 x longer the same candidate is kept as when every
+    candidate is refined fully (15), and the map is the same vertex for vertex (docs/matching.md, session 32)."""
+    import core.pipeline
+
+    target, truth = _target(source, limb_length=1.3)
+    cache: dict = {}
+    drafted = match(source[0], target, MatchOptions(transfer_volume=False), cache=cache)
+    monkeypatch.setattr(core.pipeline, "DRAFT_SAMPLES", 0)
+    full = match(source[0], target, MatchOptions(transfer_volume=False), cache=cache)
+    assert drafted.diagnostics["draft_ranking"]["samples"] == 1500
+    assert drafted.diagnostics["options"]["zoomout"] == "full" and "draft_ranking" not in full.diagnostics
+    assert drafted.diagnostics["initial_map_kept"] == full.diagnostics["initial_map_kept"] == "15"
+    np.testing.assert_array_equal(drafted.surface_map, full.surface_map)
+    assert _error(drafted, source, truth) < 0.025  # 0.0209
