@@ -966,8 +966,12 @@ SYMMETRIC_START_SIZE = 20
 
 #: With several candidates (:attr:`MatchOptions.multi_start`), each is ranked after a ZoomOut on this many
 #: farthest-point samples of the target (``zoomout="fast"``), and only the kept one is refined by the full ZoomOut
-#: again from its initial map; 0 ranks full maps. Targets of at most this many vertices are ranked on full maps.
+#: again from its initial map; 0 ranks full maps.
 DRAFT_SAMPLES = 1500
+#: Targets whose ZoomOut runs on at most this many times :data:`DRAFT_SAMPLES` vertices are ranked on full maps: their
+#: drafts cost nearly a full ZoomOut, and the kept one's would be paid twice (FAUST's tet pair, 2,204 boundary
+#: vertices: the same map, 107 s against 104 s).
+DRAFT_MIN_SHARE = 1.5
 
 #: Sizes of the volume's initial maps behind :attr:`MatchOptions.volume_start`'s candidates; the surface basis
 #: takes the volume's map at the same size.
@@ -1059,8 +1063,9 @@ def _estimate(source, target, options: MatchOptions, automatic_size: bool, repor
             and options.space == "surface" and isinstance(source, TetMesh):
         starts += [replace(options, k_init=max(2, min(k, options.k_final, options.n_eigen)), initial_map="volume")
                    for k in VOLUME_START_SIZES]
+    zoomed = target.boundary.surface if isinstance(target, TetMesh) and options.space == "surface" else target
     draft = bool(DRAFT_SAMPLES) and len(starts) > 1 and options.zoomout == "full" \
-        and target.n_vertices > DRAFT_SAMPLES  # a smaller target's draft would be its full ZoomOut
+        and zoomed.n_vertices > DRAFT_MIN_SHARE * DRAFT_SAMPLES
     started_from: dict[int, np.ndarray] = {}
 
     def ranked(opts: MatchOptions, message: str = "", start_map: np.ndarray | None = None) -> MatchResult:

@@ -140,6 +140,7 @@ def test_the_volume_start_matches_a_twisted_bent_bar_exactly():
     assert error(default) < 0.01
     assert default.diagnostics["flipped_tets"] == 0
     assert selection_score(default) > 0  # the cycle-distance floor: an exactly one-to-one map does not score 0
+    assert "draft_ranking" not in default.diagnostics  # 650 boundary vertices: ranked on full maps (DRAFT_MIN_SHARE)
     without = match(rest, bent, MatchOptions(volume_start=False), cache=cache)
     assert "20 volume" not in without.diagnostics["initial_map_selection"]
     assert error(without) > 0.1
