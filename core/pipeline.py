@@ -1068,8 +1068,11 @@ def _estimate(source, target, options: MatchOptions, automatic_size: bool, repor
         and zoomed.n_vertices > DRAFT_MIN_SHARE * DRAFT_SAMPLES
     started_from: dict[int, np.ndarray] = {}
 
+    def drafted(opts: MatchOptions) -> bool:  # the registration's maps have no ZoomOut to draft
+        return draft and opts.initial_map != "registered"
+
     def ranked(opts: MatchOptions, message: str = "", start_map: np.ndarray | None = None) -> MatchResult:
-        if draft and opts.initial_map != "registered":  # the registration's maps have no ZoomOut to draft
+        if drafted(opts):
             opts = replace(opts, zoomout="fast", fast_samples=DRAFT_SAMPLES)
         r = once(opts, message, start_map)
         if start_map is not None:
@@ -1094,11 +1097,11 @@ def _estimate(source, target, options: MatchOptions, automatic_size: bool, repor
     best = _prefer_registration(names, [r for _, r in candidates], rank,
                                 lambda i: share(candidates[i][1]) > MIRRORED_SHARE, scores)
     options, first = candidates[best]
-    if draft and first.diagnostics["options"]["zoomout"] != options.zoomout:  # ranked on a draft: refine it fully
-        drafted = first
-        first = once(options, f"kept map {names[best]}: ", started_from.get(id(drafted)))
+    if drafted(options):  # ranked on a draft: refined fully from the same initial map
+        draft_result = first
+        first = once(options, f"kept map {names[best]}: ", started_from.get(id(draft_result)))
         first.diagnostics["draft_ranking"] = {"samples": DRAFT_SAMPLES,
-                                              "seconds": drafted.diagnostics["total_seconds"]}
+                                              "seconds": draft_result.diagnostics["total_seconds"]}
     if len(candidates) > 1:
         first.diagnostics["initial_map_selection"] = {
             name: {

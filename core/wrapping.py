@@ -118,9 +118,15 @@ def facing_images(source: TriMesh, target: TriMesh, images: np.ndarray, rings: i
         The images, those facing the wrong way replaced (kept where no candidate faces the right way). A target
         oriented inside out against the source (most images facing against) is judged with its normals reversed.
     """
-    images = np.asarray(images, dtype=np.int64)
+    return _facing_images(source, target, np.asarray(images, dtype=np.int64),
+                          *_edge_weights(source.vertices, source.faces), rings, candidates)
+
+
+def _facing_images(source: TriMesh, target: TriMesh, images: np.ndarray, edges: np.ndarray, w: np.ndarray,
+                   rings: int = FACING_RINGS, candidates: int = FACING_CANDIDATES) -> np.ndarray:
+    """:func:`facing_images` with the source's unique edges (e, 2) and cotangent weights (e,) given
+    (:func:`_edge_weights`; cotangents do not change when the source is scaled)."""
     n = source.n_vertices
-    edges, w = _edge_weights(source.vertices, source.faces)
     if not len(edges) or rings < 0:
         return images
     e_rest = source.vertices[edges[:, 1]] - source.vertices[edges[:, 0]]
@@ -182,10 +188,10 @@ def wrap(
         raise VolFMapsError("the match has no source-to-target map for every source vertex: run core.match again")
     if not (np.isfinite(pull) and pull >= 0 and int(iterations) >= 0):
         raise VolFMapsError("wrap needs iterations >= 0 and a finite pull >= 0")
-    start = boundary_positions(source.vertices, source, target, facing_images(source, target, images))
     scale = np.sqrt(target.area / max(source.area, 1e-300))
     rest = source.vertices * scale
     edges, w = _edge_weights(rest, source.faces)
+    start = boundary_positions(source.vertices, source, target, _facing_images(source, target, images, edges, w))
     n = source.n_vertices
     L = sp.coo_matrix((np.r_[w, w, -w, -w], (np.r_[edges[:, 0], edges[:, 1], edges[:, 0], edges[:, 1]],
                                               np.r_[edges[:, 0], edges[:, 1], edges[:, 1], edges[:, 0]])),
