@@ -350,7 +350,9 @@ class SurfaceLocator:
         With ``normals`` (m, 3), a candidate face facing against the point's normal is taken only when no
         candidate faces with it (normal-aware closest points: a vertex on one finger does not jump to the
         facing side of the next)."""
-        points = np.asarray(points, dtype=np.float64)
+        points = np.asarray(points, dtype=np.float64).reshape(-1, 3)
+        if not len(points):
+            return np.zeros(0, dtype=np.int64), np.zeros((0, 3)), np.zeros(0)
         V, faces = self.surface.vertices, self.surface.faces
         k, vf, ring_width = self.k, self._vf, self._ring_width
         _, cand = self._centroids.query(points, k=k)

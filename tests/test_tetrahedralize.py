@@ -65,6 +65,14 @@ def test_closest_point_regions():
     assert np.allclose(d2, [1.0, 2.0, 1.0, 1.0, 0.5, 1.0])
 
 
+def test_the_surface_locator_takes_no_points():
+    """An empty query (a wrap step with nothing left to move) returns empty arrays, not a reduction error."""
+    from core.tetrahedralize import SurfaceLocator
+
+    face, weights, distance = SurfaceLocator(icosphere(1))(np.zeros((0, 3)), np.zeros((0, 3)))
+    assert face.shape == (0,) and weights.shape == (0, 3) and distance.shape == (0,)
+
+
 def test_volume_spectrum_of_tetrahedralised_cube():
     tets, _ = tetrahedralize(box_surface(), "balanced")
     evals = eigen_basis(tets, 5).evals
