@@ -44,7 +44,7 @@ from scipy.spatial.distance import cdist
 
 from .errors import VolFMapsError
 from .mesh import TriMesh
-from .pointmap import nearest_neighbors, spectral_embeddings
+from .pointmap import NestedLeastSquares, nearest_neighbors, spectral_embeddings
 from .progress import CancelFlag, ProgressCallback, Reporter
 
 try:  # lapx (bundled with the extension): the same optimum as SciPy's solver, in about 60% of its time
@@ -631,6 +631,7 @@ def bijective_refine(
     previous = nearest_neighbors(queries, points)
     rings = neighbourhoods is not None
     C = np.array(C_12, dtype=np.float64)
+    fit = NestedLeastSquares(sqrt_w * phi2[:, :k2])
     changed: list[float] = []
     for it in range(int(iterations)):
         report(it / int(iterations), f"one-to-one map {it + 1}/{iterations}")
@@ -648,7 +649,7 @@ def bijective_refine(
         if unstable is not None and changed[-1] > unstable[0 if it == 0 else 1]:
             return np.array(C_12, dtype=np.float64), None, changed
         previous = p2p
-        C = np.linalg.lstsq(sqrt_w * phi2[:, :k2], sqrt_w * phi1[p2p, :k1], rcond=None)[0]
+        C = fit(k2, sqrt_w * phi1[p2p, :k1])
         if changed[-1] < tolerance:
             break
     report(1.0, "one-to-one map done")

@@ -15,12 +15,11 @@ from __future__ import annotations
 from dataclasses import dataclass
 
 import numpy as np
-import scipy.linalg
 import scipy.optimize as opt
 
 from .basis import Basis
 from .errors import VolFMapsError
-from .pointmap import fmap_to_pointmap, pointmap_to_fmap
+from .pointmap import NestedLeastSquares, fmap_to_pointmap, pointmap_to_fmap
 from .progress import CancelFlag, ProgressCallback, Reporter
 
 __all__ = [
@@ -292,32 +291,6 @@ def zoomout(
     return C, p2p
 
 
-class _NestedLeastSquares:
-    """Least-squares fits against the first ``k`` columns of one matrix, for every ``k``, from one QR.
-
-    The first ``k`` columns of ``A = Q R`` are ``Q[:, :k] R[:k, :k]``, so each fit costs a product and a triangular
-    solve instead of a fresh SVD (``np.linalg.lstsq``: 1.5 s of FAUST's drafted ZoomOuts). A matrix whose
-    leading columns are (nearly) dependent falls back to ``lstsq``, which handles rank deficiency.
-
-    Parameters
-    ----------
-    A : (m, K) float ndarray
-    """
-
-    def __init__(self, A: np.ndarray) -> None:
-        self.A = A
-        self.Q, self.R = np.linalg.qr(A)
-        diagonal = np.abs(np.diag(self.R))
-        self.full_rank = A.shape[0] >= A.shape[1] and bool(diagonal.size) \
-            and float(diagonal.min()) > 1e-10 * float(diagonal.max())
-
-    def __call__(self, k: int, B: np.ndarray) -> np.ndarray:
-        """(k, d): the least-squares solution ``X`` of ``A[:, :k] X = B`` for ``B`` (m, d)."""
-        if not self.full_rank:
-            return np.linalg.lstsq(self.A[:, :k], B, rcond=None)[0]
-        return scipy.linalg.solve_triangular(self.R[:k, :k], self.Q[:, :k].T @ B)
-
-
 def fast_zoomout(
     C_12: np.ndarray,
     basis1: Basis,
@@ -392,7 +365,7 @@ def fast_zoomout(
     sizes = list(range(C.shape[1] + step, k_final + 1, step))
     if not sizes or sizes[-1] != k_final:
         sizes.append(k_final)
-    fit = _NestedLeastSquares(weights * sub2[:, :k_final])
+    fit = NestedLeastSquares(weights * sub2[:, :k_final])
     for i, k in enumerate(sizes):
         report(i / len(sizes), f"fast ZoomOut {C.shape[1]} -> {k}")
         p2p = fmap_to_pointmap(C, sub1[:, : C.shape[1]], sub2[:, : C.shape[0]], report, fsub1, fsub2)

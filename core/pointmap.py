@@ -8,6 +8,7 @@ vertex of shape 2, a vertex of shape 1 (functions move by pull-back: ``f2 = f1[p
 from __future__ import annotations
 
 import numpy as np
+import scipy.linalg
 import scipy.sparse as sp
 from scipy.spatial import cKDTree
 
@@ -22,6 +23,7 @@ __all__ = [
     "pullback_matrix",
     "farthest_point_sampling",
     "sample_cell_masses",
+    "NestedLeastSquares",
 ]
 
 #: Up to this dimension a kd-tree is used; above it exact brute force by BLAS in chunks.
@@ -212,3 +214,30 @@ def sample_cell_masses(points: np.ndarray, samples: np.ndarray, mass: sp.spmatri
     m = np.asarray(mass.diagonal() if sp.issparse(mass) else mass, dtype=np.float64)
     owner = cKDTree(points[samples]).query(points)[1]
     return np.bincount(owner, weights=m, minlength=len(samples))
+
+
+class NestedLeastSquares:
+    """Least-squares fits against the first ``k`` columns of one matrix, for every ``k``, from one QR.
+
+    The first ``k`` columns of ``A = Q R`` are ``Q[:, :k] R[:k, :k]``, so each fit costs a product and a triangular
+    solve instead of a fresh SVD (``np.linalg.lstsq``, 1.5 s of FAUST's drafted ZoomOuts). The fast ZoomOut fits
+    every size against one sample matrix, the one-to-one rounds every round against one basis. A matrix whose
+    leading columns are (nearly) dependent falls back to ``lstsq``, which handles rank deficiency.
+
+    Parameters
+    ----------
+    A : (m, K) float ndarray
+    """
+
+    def __init__(self, A: np.ndarray) -> None:
+        self.A = A
+        self.Q, self.R = np.linalg.qr(A)
+        diagonal = np.abs(np.diag(self.R))
+        self.full_rank = A.shape[0] >= A.shape[1] and bool(diagonal.size) \
+            and float(diagonal.min()) > 1e-10 * float(diagonal.max())
+
+    def __call__(self, k: int, B: np.ndarray) -> np.ndarray:
+        """(k, d): the least-squares solution ``X`` of ``A[:, :k] X = B`` for ``B`` (m, d)."""
+        if not self.full_rank:
+            return np.linalg.lstsq(self.A[:, :k], B, rcond=None)[0]
+        return scipy.linalg.solve_triangular(self.R[:k, :k], self.Q[:, :k].T @ B)

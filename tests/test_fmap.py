@@ -403,16 +403,16 @@ def test_fast_zoomout_is_as_accurate_as_full_zoomout(bar_pair):
 def test_the_drafted_zoomouts_nested_fits_equal_lstsq_and_fall_back_on_dependent_columns():
     """Fits against the first k columns of one matrix from one QR (fast ZoomOut's least squares) give lstsq's
     solution for every k; dependent leading columns go through lstsq, which handles them."""
-    from core.fmap import _NestedLeastSquares
+    from core.pointmap import NestedLeastSquares
 
     rng = np.random.default_rng(3)
     A, B = rng.normal(size=(300, 40)), rng.normal(size=(300, 40))
-    fit = _NestedLeastSquares(A)
+    fit = NestedLeastSquares(A)
     assert fit.full_rank
     for k in (1, 7, 40):
         assert np.allclose(fit(k, B[:, :k]), np.linalg.lstsq(A[:, :k], B[:, :k], rcond=None)[0], atol=1e-12)
     A[:, 5] = A[:, 2]
-    fit = _NestedLeastSquares(A)
+    fit = NestedLeastSquares(A)
     assert not fit.full_rank
     assert np.allclose(fit(9, B[:, :9]), np.linalg.lstsq(A[:, :9], B[:, :9], rcond=None)[0])
 
