@@ -21,6 +21,7 @@ threads on the one-vector-at-a-time ARPACK path slow it down (measured in ``docs
 from __future__ import annotations
 
 import os
+import threading
 from contextlib import nullcontext
 from dataclasses import dataclass
 
@@ -34,8 +35,8 @@ from .errors import SolverError
 from .jsonable import jsonable
 from .progress import CancelFlag, ProgressCallback, Reporter
 
-__all__ = ["eigensolve", "eigensolve_in_child", "EigenResult", "component_labels", "blas_threads", "canonicalize",
-           "eigen_clusters"]
+__all__ = ["eigensolve", "eigensolve_in_child", "EigenResult", "component_labels", "blas_threads", "blas_controller",
+           "canonicalize", "eigen_clusters"]
 
 DENSE_LIMIT = 2000
 
@@ -62,15 +63,36 @@ class EigenResult:
     info: dict
 
 
+_CONTROLLER: list = []
+_CONTROLLER_LOCK = threading.Lock()
+
+
+def blas_controller():
+    """The process's threadpoolctl controller, made once; None without threadpoolctl.
+
+    Making one walks the loaded libraries (``dl_iterate_phdr``) holding the dynamic loader's lock while it calls
+    back into Python; a thread importing an extension module at that moment holds the GIL and waits for that lock,
+    so the two wait for each other forever (a FAUST match hung so while its background threads imported
+    fast-simplification). :func:`core.match` makes it before it starts any thread; every later limit reuses it.
+    """
+    with _CONTROLLER_LOCK:
+        if not _CONTROLLER:
+            try:
+                from threadpoolctl import ThreadpoolController
+            except ImportError:  # pragma: no cover - threadpoolctl ships with the add-on
+                _CONTROLLER.append(None)
+            else:
+                _CONTROLLER.append(ThreadpoolController())
+        return _CONTROLLER[0]
+
+
 def blas_threads(n: int | None):
-    """Context manager limiting BLAS/OpenMP threads to ``n`` (no-op without threadpoolctl)."""
-    if n is None:
+    """Context manager limiting BLAS/OpenMP threads to ``n`` (no-op for None or without threadpoolctl), through
+    :func:`blas_controller`."""
+    controller = None if n is None else blas_controller()
+    if controller is None:
         return nullcontext()
-    try:
-        from threadpoolctl import threadpool_limits
-    except ImportError:  # pragma: no cover - threadpoolctl ships with the add-on
-        return nullcontext()
-    return threadpool_limits(limits=int(n))
+    return controller.limit(limits=int(n))
 
 
 def component_labels(S: sp.spmatrix) -> tuple[int, np.ndarray]:

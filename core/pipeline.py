@@ -22,6 +22,7 @@ from scipy.spatial import cKDTree
 
 from .basis import Basis, cmh_from_lbo, eigen_basis, orthoprods_from_lbo
 from .descriptors import default_descriptors, wkm
+from .eigen import blas_controller, blas_threads
 from .errors import VolFMapsError
 from .fmap import (
     FmapEnergyWeights,
@@ -703,13 +704,19 @@ def match(
     wall = time.perf_counter()
     if _needs_proxies(source, target, options):
         return _match_on_proxies(source, target, given, options, report, cache, wall)
+    if background:
+        blas_controller()  # before any thread starts (see there)
     volumes = _BackgroundTetrahedralization([source, target], options, cancel, cache) if background else None
     try:
-        start = time.perf_counter()
-        result, options = _estimate(source, target, options, given.k_init is None, report.sub(0.0, 0.75), cache)
-        result.diagnostics["timings"]["all_candidates"] = round(time.perf_counter() - start, 4)
-        _refine_one_to_one(result, options, report.sub(0.75, 0.9))
-        _cover_source(result, options, report, 0.9)
+        # one BLAS thread while fTetWild runs beside: OpenBLAS's idle threads spin between calls and took the
+        # cores the background's children (at a lower priority) were waiting for (docs/matching.md, session 33)
+        with blas_threads(1 if volumes is not None else None):
+            start = time.perf_counter()
+            result, options = _estimate(source, target, options, given.k_init is None, report.sub(0.0, 0.75),
+                                        cache)
+            result.diagnostics["timings"]["all_candidates"] = round(time.perf_counter() - start, 4)
+            _refine_one_to_one(result, options, report.sub(0.75, 0.9))
+            _cover_source(result, options, report, 0.9)
         if options.transfer_volume:
             # the placement needs only the source's tets: it runs while the target's may still be meshed
             if volumes is not None:

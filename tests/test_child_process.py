@@ -211,3 +211,46 @@ def test_a_worker_ends_when_its_parent_is_killed(tmp_path):
     while any(running(w) for w in workers) and time.monotonic() < deadline:
         time.sleep(0.05)
     assert not any(running(w) for w in workers)
+
+
+def test_the_correspondence_runs_on_one_blas_thread_beside_the_background_ftetwild(monkeypatch):
+    """OpenBLAS's idle threads spin between calls and took the cores the low-priority fTetWild children needed
+    (FAUST on 2 cores: 27-33 s, 23-25 s on one thread, the same map). The estimate runs on one thread while the
+    background runs, the placement on the caller's count again; one threadpoolctl controller, made before any of
+    match()'s threads start, serves every limit (making one while a thread imports an extension module deadlocks)."""
+    import threadpoolctl
+
+    from core import eigen, pipeline
+
+    callers = {lib["num_threads"] for lib in threadpoolctl.threadpool_info()}
+    baseline = threading.active_count()
+    made, during, after = [], [], []
+
+    class Recording(threadpoolctl.ThreadpoolController):
+        def __init__(self):
+            made.append(threading.active_count())
+            super().__init__()
+
+    monkeypatch.setattr(threadpoolctl, "ThreadpoolController", Recording)
+    monkeypatch.setattr(eigen, "_CONTROLLER", [])
+    estimate, place_stage = pipeline._estimate, pipeline._place_stage
+
+    def threads() -> set:
+        return {lib["num_threads"] for lib in eigen.blas_controller().info()}
+
+    def estimating(*args, **kwargs):
+        during.append(threads())
+        return estimate(*args, **kwargs)
+
+    def placing(*args, **kwargs):
+        after.append(threads())
+        return place_stage(*args, **kwargs)
+
+    monkeypatch.setattr(pipeline, "_estimate", estimating)
+    monkeypatch.setattr(pipeline, "_place_stage", placing)
+    sphere = icosphere(2)
+    ellipsoid = type(sphere)(sphere.vertices * [1.2, 1.0, 0.8], sphere.faces)
+    r = match(sphere, ellipsoid, MatchOptions(n_eigen=30, k_final=20, preset="draft"))
+    assert r.diagnostics["timings"]["tetrahedralize_overlapped"]
+    assert made == [baseline] and len(callers) == 1
+    assert during == [{1}] and after == [callers] and threads() == callers
