@@ -39,6 +39,9 @@ class Job:
             self.done.set()
 
     def start(self) -> Job:
+        from ..core.eigen import blas_controller
+
+        blas_controller()  # on the main thread, before the worker: making it beside an import can deadlock
         self.thread.start()
         return self
 
