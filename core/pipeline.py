@@ -168,18 +168,23 @@ class MatchOptions:
         symmetry (bodies, animals, fTetWild's meshes; a mirror image is not a rotation) get no twin and pay only
         the search (``docs/matching.md``).
     registered_start : bool
-        With ``multi_start`` on surfaces (``space="surface"``): one more candidate from where the shapes lie, the
-        source deformed smoothly onto the target (``initial_map="registered"``, :func:`core.registration.
-        register_smooth`), ranked with the others by the same rule; where the deformed source reproduces the
-        target vertex for vertex (:data:`REGISTRATION_EXACT_RESIDUAL`), the candidate whose map a smooth deformation
-        of the source explains best is kept instead (:func:`core.registration.deformation_residual`), and elsewhere
-        it is kept only if no other candidate's map is explained better (default True; 2-7 s more at FAUST size).
-        A smooth stretch is not the most isometric map, so the intrinsic candidates miss it: on the cactus stretched by
-        +-20-35% the volume map went from 0.063-0.092 x cbrt(volume) to 0.031-0.033, on two bent square bars from
-        0.117 and 0.171 to 0.013 and 0.000, on 12 procedural creatures with lengthened or widened parts the summed
-        error from 0.435 to 0.260, and cat -> lion from 0.053 to 0.040; on shapes posed differently (FAUST, TOSCA)
-        it scores poorly and is not kept, or, on FAUST's tet pair, scores best and is turned down by the residual
-        (``docs/matching.md``).
+        With ``multi_start`` or landmarks, on surfaces (``space="surface"``): one more candidate from where the shapes
+        lie, the source deformed smoothly onto the target (``initial_map="registered"``,
+        :func:`core.registration.register_smooth`), ranked with the others by the same rule; where the deformed source
+        reproduces the target vertex for vertex (:data:`REGISTRATION_EXACT_RESIDUAL`), the candidate whose map a
+        smooth deformation of the source explains best is kept instead
+        (:func:`core.registration.deformation_residual`), and elsewhere it is kept only if no other candidate's map is
+        explained better (default True; 2-7 s more at FAUST size). A smooth stretch is not the most isometric map, so
+        the intrinsic candidates miss it: on the cactus stretched by +-20-35% the volume map went from 0.063-0.092 x
+        cbrt(volume) to 0.031-0.033, on two bent square bars from 0.117 and 0.171 to 0.013 and 0.000, on 12 procedural
+        creatures with lengthened or widened parts the summed error from 0.435 to 0.260, and cat -> lion from 0.053 to
+        0.040; on shapes posed differently (FAUST, TOSCA) it scores poorly and is not kept, or, on FAUST's tet pair,
+        scores best and is turned down by the residual (``docs/matching.md``). With landmarks
+        (``correspondence="landmarks"``) the registration is guided by them too and compared with the landmarks' own
+        map where the deformed source lies within :data:`LANDMARK_REGISTRATION_RESIDUAL` of the target: 8 landmarks on
+        12 procedural creatures went from a summed error of 0.354 to 0.165 and on 15 deformed tet pairs from 11 to 15
+        within 0.05 x cbrt(volume); the shared pairs, posed or built differently, keep the landmarks' map (the same
+        errors; about 1-2 s more).
     initial_map : {"descriptors", "spatial", "volume", "registered"}
         How the initial map is estimated: from the descriptor and commutativity energies (default, the paper's),
         or, ``"spatial"``, from the nearest neighbours in space of the two shapes centred and scaled to the same
@@ -320,8 +325,8 @@ class MatchOptions:
         descriptors, ZoomOut to 120 in steps of 5, no orientation term, no retry, Alg. 1 placement with no
         untangling. Keyword arguments override single fields (e.g. ``correspondence="landmarks"``)."""
         base = cls(space="volume", k_init=20, orientation_weight=0.0, retry_mirrored=False, placement="alg1",
-                   untangle=False, landmark_weight=0.0, multi_start=False, working_vertices=None,
-                   bijective_iterations=0)
+                   untangle=False, landmark_weight=0.0, multi_start=False, registered_start=False,
+                   working_vertices=None, bijective_iterations=0)
         if changes.get("space") == "surface":  # the surface comparison of the paper places no volume
             changes = {"transfer_volume": False, **changes}
         return replace(base, **changes)
@@ -962,6 +967,12 @@ def selection_score(result: MatchResult) -> float:
 #: in mean target edge lengths) reproduces the target vertex for vertex: same-tet pairs deformed smoothly 0.03-0.21,
 #: the shared surface pairs, meshed or posed differently, 0.52-0.81 (``docs/matching.md``).
 REGISTRATION_EXACT_RESIDUAL = 0.25
+#: With landmarks, the registered candidate (guided by them) is compared only where its deformed source lies this close
+#: to the target (``registration_residual``, mean target edge lengths): two meshes of one surface sit 0.26-0.30 apart
+#: (12 procedural creatures, lengthened or widened, 2,500 against 3,000 vertices), shapes posed or built differently
+#: 0.49-0.69 (FAUST, FAUST_r, TOSCA dog and horse, cat -> lion). There the landmarks' own map stays: compared by the
+#: automatic rule, the registration won on the dog and on cat -> lion and was worse (``docs/matching.md``, session 34).
+LANDMARK_REGISTRATION_RESIDUAL = 0.4
 #: A registered candidate scoring within this factor of the best is compared with it by the deformation residual
 #: (:func:`_prefer_registration`): the scores of equally good candidates differ by up to a few percent (FAUST's
 #: sizes 10 and 15: 2%), the registered one's by 1.00-1.12 x where it is the truth (creatures widened or with legs
@@ -1010,13 +1021,16 @@ def _cover_source(result: MatchResult, options: MatchOptions, report: Reporter, 
     if not options.full_coverage or options.correspondence == "identity":
         return
     d = result.diagnostics
+    n_source = result.source_surface.n_vertices
     if d.get("one_to_one", {}).get("iterations", 0) > 0:
         d["full_coverage"] = {"skipped": "the one-to-one rounds already made the map one-to-one"}
+        return
+    if len(result.surface_map) == n_source == len(np.unique(result.surface_map)):
+        d["full_coverage"] = {"skipped": "the map is already one-to-one (the registration on one mesh)"}
         return
     report.check()
     report(at, "covering the source")
     start = time.perf_counter()
-    n_source = result.source_surface.n_vertices
     before = len(np.unique(result.surface_map)) / n_source
     placed = result.source_surface_points().positions(result.target_surface)
     result.surface_map = nearby_assignment(result.target_surface.vertices, placed, FULL_COVERAGE_BLOCK)
@@ -1063,17 +1077,18 @@ def _estimate(source, target, options: MatchOptions, automatic_size: bool, repor
     if len(sizes) > 1 and options.spatial_start and options.initial_map == "descriptors":
         starts.append(replace(options, k_init=max(2, min(SPATIAL_START_SIZE, options.k_final, options.n_eigen)),
                               initial_map="spatial"))
-    if len(sizes) > 1 and options.registered_start and options.initial_map == "descriptors" \
-            and options.space == "surface":
+    if (len(sizes) > 1 or options.correspondence == "landmarks") and options.registered_start \
+            and options.initial_map == "descriptors" and options.space == "surface":
         starts.append(replace(options, initial_map="registered"))
     if len(sizes) > 1 and options.volume_start and options.initial_map == "descriptors" \
             and options.space == "surface" and isinstance(source, TetMesh):
         starts += [replace(options, k_init=max(2, min(k, options.k_final, options.n_eigen)), initial_map="volume")
                    for k in VOLUME_START_SIZES]
     zoomed = target.boundary.surface if isinstance(target, TetMesh) and options.space == "surface" else target
-    draft = bool(DRAFT_SAMPLES) and len(starts) > 1 and options.zoomout == "full" \
+    draft = bool(DRAFT_SAMPLES) and sum(o.initial_map != "registered" for o in starts) > 1 \
+        and options.zoomout == "full" \
         and zoomed.n_vertices > DRAFT_MIN_SHARE * DRAFT_SAMPLES
-    started_from: dict[int, np.ndarray] = {}
+    started_from: list[tuple[MatchResult, np.ndarray]] = []  # (result, the start map it was refined from)
 
     def drafted(opts: MatchOptions) -> bool:  # the registration's maps have no ZoomOut to draft
         return draft and opts.initial_map != "registered"
@@ -1083,7 +1098,7 @@ def _estimate(source, target, options: MatchOptions, automatic_size: bool, repor
             opts = replace(opts, zoomout="fast", fast_samples=DRAFT_SAMPLES)
         r = once(opts, message, start_map)
         if start_map is not None:
-            started_from[id(r)] = start_map
+            started_from.append((r, start_map))
         return r
 
     candidates = [(o, ranked(o, f"initial map {_start_name(o)}: ")) for o in starts]
@@ -1102,11 +1117,13 @@ def _estimate(source, target, options: MatchOptions, automatic_size: bool, repor
         names += [name for _, _, name in twins]
         scores += [selection_score(r) for _, r, _ in twins]
     best = _prefer_registration(names, [r for _, r in candidates], rank,
-                                lambda i: share(candidates[i][1]) > MIRRORED_SHARE, scores)
+                                lambda i: share(candidates[i][1]) > MIRRORED_SHARE, scores,
+                                LANDMARK_REGISTRATION_RESIDUAL if options.correspondence == "landmarks" else np.inf)
     options, first = candidates[best]
     if drafted(options):  # ranked on a draft: refined fully from the same initial map
         draft_result = first
-        first = once(options, f"kept map {names[best]}: ", started_from.get(id(draft_result)))
+        first = once(options, f"kept map {names[best]}: ",
+                     next((start for r, start in started_from if r is draft_result), None))
         first.diagnostics["draft_ranking"] = {"samples": DRAFT_SAMPLES,
                                               "seconds": draft_result.diagnostics["total_seconds"]}
     if len(candidates) > 1:
@@ -1116,8 +1133,8 @@ def _estimate(source, target, options: MatchOptions, automatic_size: bool, repor
                 "cycle_distance": r.diagnostics["map_cycle_distance"],
                 "score": score,
                 "orientation_reversed": r.diagnostics["surface_orientation_reversed"],
-                **({"deformation_residual": r.diagnostics["deformation_residual"]}
-                   if "deformation_residual" in r.diagnostics else {})}
+                **({key: r.diagnostics[key] for key in ("deformation_residual", "registration_residual")
+                    if key in r.diagnostics})}
             for name, (o, r), score in zip(names, candidates, scores)}
         first.diagnostics["initial_map_kept"] = names[best]
     if not (options.correspondence != "identity" and options.retry_mirrored):  # estimated maps: auto or landmarks
@@ -1150,7 +1167,8 @@ def _estimate(source, target, options: MatchOptions, automatic_size: bool, repor
     return kept, kept_options
 
 
-def _prefer_registration(names: list, results: list, rank, mirrored, scores: list | None = None) -> int:
+def _prefer_registration(names: list, results: list, rank, mirrored, scores: list | None = None,
+                         residual_limit: float = np.inf) -> int:
     """The kept candidate's index: the lowest by ``rank`` (a key over indices), checked against the registered candidate
     (:attr:`MatchOptions.registered_start`) by :func:`core.registration.deformation_residual`, the mean distance left
     after the best smooth deformation of the source (as many eigenfunctions as the maps have) is fitted to a map.
@@ -1169,13 +1187,19 @@ def _prefer_registration(names: list, results: list, rank, mirrored, scores: lis
       of two poses, 4 of 5 fTetWild draws at 0.57-0.67 x cbrt(volume) against 0.05-0.08 (``docs/matching.md``,
       session 30). Within the tie a registered map with the lowest residual is kept even if it does not rank first:
       a body 1.6 x wider, 0.0097 against 0.0225 (session 31).
+    - A registration whose ``registration_residual`` is above ``residual_limit`` is not compared at all: landmark
+      matching gives :data:`LANDMARK_REGISTRATION_RESIDUAL`, so the registration, guided by the landmarks, wins only
+      where the shapes lie alike.
     """
     best = min(range(len(results)), key=rank)
     if "registered" not in names:
         return best
     i = names.index("registered")
     registered = results[i]
-    exact = registered.diagnostics.get("registration_residual", np.inf) <= REGISTRATION_EXACT_RESIDUAL
+    residual = registered.diagnostics.get("registration_residual", np.inf)
+    if not residual <= residual_limit:
+        return min((j for j in range(len(results)) if j != i), key=rank, default=best)
+    exact = residual <= REGISTRATION_EXACT_RESIDUAL
     near_first = best == i or (scores is not None and not mirrored(best)
                                and scores[i] <= REGISTRATION_SCORE_TIE * scores[best])
     if mirrored(i) or not (exact or near_first):
@@ -1413,7 +1437,7 @@ def _match_once(
     if options.initial_map == "registered" and options.space == "surface" and start_map is None:
         # the registration's own maps are the result: ZoomOut would pull them to the most isometric map
         registered = register_smooth(surfaces[0], surfaces[1], on_surface(0, lbos[0].functions), lbos[0].evals,
-                                     progress=report.sub(0.72, 0.75), cancel=report.cancel)
+                                     landmarks=landmarks, progress=report.sub(0.72, 0.75), cancel=report.cancel)
         start_map = registered.surface_map
     k0 = k_final if options.correspondence == "identity" or from_volume or registered is not None \
         else options.k_init

@@ -40,6 +40,8 @@ NORMAL_CANDIDATES = 4
 REGISTRATION_SAMPLES = 2000
 #: An ICP iteration that moves no sample by more than this (RMS radius 1) ends its size's iterations.
 SETTLED = 1e-4
+#: With landmarks, their pairs together weigh this share of the closest-point pairs in every fit.
+LANDMARK_SHARE = 0.1
 
 
 @dataclass(frozen=True)
@@ -101,6 +103,7 @@ def register_smooth(
     schedule: tuple[int, ...] = REGISTRATION_SCHEDULE,
     iterations: int = REGISTRATION_ITERATIONS,
     smoothness: float = REGISTRATION_SMOOTHNESS,
+    landmarks: np.ndarray | None = None,
     progress: ProgressCallback | None = None,
     cancel: CancelFlag = None,
 ) -> Registration:
@@ -118,6 +121,10 @@ def register_smooth(
         ICP iterations per size.
     smoothness : float
         Weight of the penalty on each coefficient, times its eigenvalue over the largest one in use.
+    landmarks : (m, 2) int ndarray, optional
+        Pairs (source vertex, target vertex) the deformation carries onto each other in every fit, together
+        weighing :data:`LANDMARK_SHARE` of the closest-point pairs, so they steer the fit from its first, coarsest
+        size on.
     progress, cancel
         See :mod:`core.progress`.
 
@@ -142,6 +149,13 @@ def register_smooth(
     target_tree = cKDTree(Ys)
     coefficients = np.zeros((phi.shape[1], 3))
     mu = float(smoothness) * len(Xs)
+    pairs = np.zeros((0, 2), dtype=np.int64) if landmarks is None else np.asarray(landmarks, dtype=np.int64)
+    if pairs.ndim != 2 or pairs.shape[1] != 2 or (len(pairs) and (
+            pairs.min() < 0 or pairs[:, 0].max() >= len(X) or pairs[:, 1].max() >= len(Y))):
+        raise VolFMapsError(f"register_smooth's landmarks must be (m, 2) pairs of source and target vertices "
+                            f"(< {len(X)}, < {len(Y)}), got shape {pairs.shape}")
+    pin = LANDMARK_SHARE * 2 * len(Xs) / max(len(pairs), 1)
+    pinned = Y[pairs[:, 1]] - X[pairs[:, 0]]
     for step, k in enumerate(sizes):
         basis = phi[source_samples, :k]
         penalty = _penalty(evals[:k], mu)
@@ -152,10 +166,11 @@ def register_smooth(
             P = P[source_samples]
             forward, w_forward = _agreeing_nearest(target_tree, P, normals, target_normals)
             backward, w_backward = _agreeing_nearest(cKDTree(P), Ys, target_normals, normals)
-            back = basis[backward]
-            system = basis.T @ (w_forward[:, None] * basis) + back.T @ (w_backward[:, None] * back) + penalty
+            back, at = basis[backward], phi[pairs[:, 0], :k]
+            system = basis.T @ (w_forward[:, None] * basis) + back.T @ (w_backward[:, None] * back) + penalty \
+                + pin * (at.T @ at)
             rhs = basis.T @ (w_forward[:, None] * (Ys[forward] - Xs)) \
-                + back.T @ (w_backward[:, None] * (Ys - Xs[backward]))
+                + back.T @ (w_backward[:, None] * (Ys - Xs[backward])) + pin * (at.T @ pinned)
             previous = coefficients[:k].copy()
             coefficients[:k] = np.linalg.solve(system, rhs)
             if np.abs(basis @ (coefficients[:k] - previous)).max() < SETTLED:

@@ -223,7 +223,9 @@ def test_ring_rounds_need_no_dense_round(blob_pair, monkeypatch):
 def test_large_surfaces_take_the_rounds_candidates_from_mesh_rings(blob_pair, monkeypatch):
     source, target = blob_pair
     lm = np.array([[0, 0], [100, 100], [300, 300], [500, 500], [640, 640]])
-    opts = dict(correspondence="landmarks", landmarks=lm, transfer_volume=False, n_eigen=60, k_final=40)
+    # the rounds are under test: the registration guided by the landmarks, kept on this pair that lies alike, has none
+    opts = dict(correspondence="landmarks", landmarks=lm, transfer_volume=False, n_eigen=60, k_final=40,
+                registered_start=False)
     monkeypatch.setattr(core.pipeline, "RING_CANDIDATES_MIN_VERTICES", 600)
     rings = match(source, target, MatchOptions(**opts))  # the default six rounds: after three the rings lag
     zoomout = match(source, target, MatchOptions(bijective_iterations=0, **opts))
@@ -245,7 +247,8 @@ def test_match_defaults_refine_one_to_one_and_paper_does_not(blob_pair):
     source, target = blob_pair
     assert MatchOptions().bijective_iterations is None and MatchOptions.paper().bijective_iterations == 0
     lm = np.array([[0, 0], [100, 100], [300, 300], [500, 500], [640, 640]])
-    opts = dict(correspondence="landmarks", landmarks=lm, transfer_volume=False, n_eigen=60, k_final=40)
+    opts = dict(correspondence="landmarks", landmarks=lm, transfer_volume=False, n_eigen=60, k_final=40,
+                registered_start=False)  # the rounds are under test (the registration, kept here, has none)
     plain = match(source, target, MatchOptions(bijective_iterations=0, **opts))
     refined = match(source, target, MatchOptions(bijective_iterations=3, **opts))
     d = refined.diagnostics["one_to_one"]

@@ -236,13 +236,18 @@ def test_landmarks_on_a_mirror_plane_are_retried_when_the_map_is_mirrored():
     def error(r) -> float:
         return float(np.linalg.norm(rest.vertices[r.volume_map] - rest.vertices, axis=1).mean())
 
-    kept = match(rest, bent, MatchOptions(correspondence="landmarks", landmarks=lm, retry_mirrored=False), cache=cache)
+    spectral = dict(correspondence="landmarks", landmarks=lm, registered_start=False)  # the landmarks' own map
+    kept = match(rest, bent, MatchOptions(retry_mirrored=False, **spectral), cache=cache)
     assert kept.diagnostics["surface_orientation_reversed"] > 0.9 and error(kept) > 0.3  # measured 1.0, 0.36
-    retried = match(rest, bent, MatchOptions(correspondence="landmarks", landmarks=lm), cache=cache)
+    retried = match(rest, bent, MatchOptions(**spectral), cache=cache)
     assert retried.diagnostics["mirrored_retry"]["kept"] == "retry"
     assert retried.diagnostics["surface_orientation_reversed"] < 0.05
     assert error(retried) < 0.01  # measured 0
     assert retried.diagnostics["flipped_tets"] == 0
+    # the shapes lie alike: the registration guided by the same landmarks is compared, kept, and exact by itself
+    guided = match(rest, bent, MatchOptions(correspondence="landmarks", landmarks=lm, retry_mirrored=False),
+                   cache=cache)
+    assert guided.diagnostics["initial_map_kept"] == "registered" and error(guided) < 0.01
 
 
 def test_surface_pipeline_on_a_split_surface_with_loose_and_degenerate_parts(bar_pair):

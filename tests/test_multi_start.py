@@ -65,18 +65,24 @@ def test_the_kept_initial_map_is_the_most_self_consistent_and_fixes_a_widened_bo
 
 def test_eight_landmarks_fix_a_pair_the_automatic_match_gets_wrong(source):
     """Legs 2.0 x as long: automatic from the descriptors measured 0.162 (0.190 with the orientation term 0.01),
-    8 landmarks 0.066. (The spatial and registered starts, on by default, read where the shapes lie: the procedural
-    pair shares one frame, so they are off to stand for shapes placed differently.)"""
+    8 landmarks 0.058 from their own map. (The spatial and registered starts, on by default, read where the shapes
+    lie: the procedural pair shares one frame, so they are off to stand for shapes placed differently.) The two
+    shapes lie alike, so the registration guided by the same landmarks is compared and kept: 0.019."""
     target, truth = _target(source, limb_length=2.0)
     cache: dict = {}
     auto = match(source[0], target, MatchOptions(transfer_volume=False, spatial_start=False, registered_start=False),
                  cache=cache)
     clicked = farthest_point_sampling(target.vertices, 8)
     landmarks = np.column_stack([truth[clicked], clicked])
+    alone = match(source[0], target, MatchOptions(transfer_volume=False, correspondence="landmarks",
+                                                  landmarks=landmarks, registered_start=False), cache=cache)
     fixed = match(source[0], target, MatchOptions(transfer_volume=False, correspondence="landmarks",
                                                   landmarks=landmarks), cache=cache)
-    assert _error(fixed, source, truth) < 0.075
-    assert _error(auto, source, truth) > 2 * _error(fixed, source, truth)
+    assert _error(alone, source, truth) < 0.075
+    assert _error(auto, source, truth) > 2 * _error(alone, source, truth)
+    assert fixed.diagnostics["initial_map_kept"] == "registered"
+    assert _error(fixed, source, truth) < 0.03
+    assert _error(alone, source, truth) > 2 * _error(fixed, source, truth)
 
 
 def test_spatial_nearest_undoes_a_shift_and_a_scale():

@@ -110,9 +110,11 @@ def test_match_on_proxies_is_as_accurate_as_full_resolution(pair):
     source, target = pair
     ids = farthest_point_sampling(source.vertices, 6)
     lm = np.column_stack([ids, ids])
+    # the landmarks' own map on both (the registration, kept on this pair that lies alike, has no rounds)
     full = match(source, target, MatchOptions(correspondence="landmarks", landmarks=lm, working_vertices=None,
-                                               transfer_volume=False, bijective_iterations=0))
-    proxy = match(source, target, MatchOptions(correspondence="landmarks", landmarks=lm, working_vertices=2000))
+                                               transfer_volume=False, bijective_iterations=0, registered_start=False))
+    proxy = match(source, target, MatchOptions(correspondence="landmarks", landmarks=lm, working_vertices=2000,
+                                               registered_start=False))
     assert proxy.surface_map.shape == (target.n_vertices,)
     assert proxy.source_surface_map.shape == (source.n_vertices,)
     assert proxy.diagnostics["proxy"]["source_vertices"] < 2500

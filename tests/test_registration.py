@@ -42,6 +42,37 @@ def test_registration_recovers_a_smooth_stretch_of_a_sphere_wherever_it_is_place
     np.testing.assert_array_equal(maps[0], maps[1])
 
 
+def test_landmarks_carry_the_registration_where_the_shapes_alone_cannot():
+    """A sphere turned by 60 degrees about z lies on itself, so the fit alone stays put and maps every vertex to
+    itself (measured 0.82 from the truth on average); eight landmark pairs of the turn carry the deformation along
+    it (a turn of a sphere is a combination of its first eigenfunctions): the map then lands within an edge of the
+    truth (measured 0.057; the mean edge is 0.15)."""
+    sphere = icosphere(3)
+    basis = eigen_basis(sphere, 41)
+    angle = np.radians(60.0)
+    turn = np.array([[np.cos(angle), -np.sin(angle), 0.0], [np.sin(angle), np.cos(angle), 0.0], [0.0, 0.0, 1.0]])
+    target = TriMesh(sphere.vertices @ turn.T, sphere.faces)  # target vertex i is source vertex i turned
+    edges = sphere.edges()
+    edge = np.linalg.norm(sphere.vertices[edges[:, 0]] - sphere.vertices[edges[:, 1]], axis=1).mean()
+
+    def error(reg) -> float:
+        return float(np.linalg.norm(sphere.vertices[reg.surface_map] - sphere.vertices, axis=1).mean())
+
+    alone = register_smooth(sphere, target, basis.functions, basis.evals)
+    picked = np.array([0, 40, 80, 120, 160, 200, 240, 280])
+    guided = register_smooth(sphere, target, basis.functions, basis.evals, landmarks=np.column_stack([picked, picked]))
+    assert error(alone) > 0.5
+    assert error(guided) < edge
+    assert np.linalg.norm(guided.positions[picked] - target.vertices[picked], axis=1).max() < edge
+
+
+def test_registration_landmarks_out_of_range_are_a_clear_error():
+    sphere = icosphere(2)
+    basis = eigen_basis(sphere, 11)
+    with pytest.raises(VolFMapsError, match="landmarks must be"):
+        register_smooth(sphere, sphere, basis.functions, basis.evals, landmarks=np.array([[0, sphere.n_vertices]]))
+
+
 def test_registration_of_two_different_shapes_does_not_look_exact():
     """A sphere onto a cube with other vertices: a smooth deformation can lie near it, not on its vertices."""
     sphere = icosphere(3)

@@ -47,6 +47,8 @@ def test_wrap_on_faust_removes_most_collapses_and_flips():
     snapped = TriMesh(tgt.vertices[r.source_surface_map], src.faces)
     wrapped = wrap(r)
     before, after = (wrap_quality(m, tgt, _normals(tgt)) for m in (snapped, wrapped))
+    assert r.diagnostics["initial_map_kept"] == "20"  # two poses: the registration guided by the landmarks is not
+    # compared (registration_residual measured 0.69, above LANDMARK_REGISTRATION_RESIDUAL)
     assert r.diagnostics["one_to_one"]["iterations"] >= 1
     assert before["min_vertex_distance"] > 0.0 and before["flipped_faces"] > 0.03
     assert after["max_surface_distance"] < 1e-3 and after["min_vertex_distance"] > 1e-5
