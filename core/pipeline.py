@@ -184,7 +184,7 @@ class MatchOptions:
         map where the deformed source lies within :data:`LANDMARK_REGISTRATION_RESIDUAL` of the target: 8 landmarks on
         12 procedural creatures went from a summed error of 0.354 to 0.165 and on 15 deformed tet pairs from 11 to 15
         within 0.05 x cbrt(volume); the shared pairs, posed or built differently, keep the landmarks' map (the same
-        errors; about 1-2 s more).
+        errors; FAUST with 5 landmarks 14.9-15.7 s -> 16.0-18.4 s).
     initial_map : {"descriptors", "spatial", "volume", "registered"}
         How the initial map is estimated: from the descriptor and commutativity energies (default, the paper's),
         or, ``"spatial"``, from the nearest neighbours in space of the two shapes centred and scaled to the same
