@@ -1022,11 +1022,9 @@ def _cover_source(result: MatchResult, options: MatchOptions, report: Reporter, 
         return
     d = result.diagnostics
     n_source = result.source_surface.n_vertices
-    if d.get("one_to_one", {}).get("iterations", 0) > 0:
-        d["full_coverage"] = {"skipped": "the one-to-one rounds already made the map one-to-one"}
-        return
     if len(result.surface_map) == n_source == len(np.unique(result.surface_map)):
-        d["full_coverage"] = {"skipped": "the map is already one-to-one (the registration on one mesh)"}
+        d["full_coverage"] = {"skipped": "the map is already one-to-one (the one-to-one rounds, or the registration "
+                                         "on one mesh)"}
         return
     report.check()
     report(at, "covering the source")

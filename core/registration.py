@@ -159,6 +159,8 @@ def register_smooth(
     for step, k in enumerate(sizes):
         basis = phi[source_samples, :k]
         penalty = _penalty(evals[:k], mu)
+        at = phi[pairs[:, 0], :k]
+        pinned_system, pinned_rhs = pin * (at.T @ at), pin * (at.T @ pinned)
         for _ in range(int(iterations)):
             report.check()
             P = X + phi[:, :k] @ coefficients[:k]  # every vertex: the normals need the whole mesh
@@ -166,11 +168,11 @@ def register_smooth(
             P = P[source_samples]
             forward, w_forward = _agreeing_nearest(target_tree, P, normals, target_normals)
             backward, w_backward = _agreeing_nearest(cKDTree(P), Ys, target_normals, normals)
-            back, at = basis[backward], phi[pairs[:, 0], :k]
+            back = basis[backward]
             system = basis.T @ (w_forward[:, None] * basis) + back.T @ (w_backward[:, None] * back) + penalty \
-                + pin * (at.T @ at)
+                + pinned_system
             rhs = basis.T @ (w_forward[:, None] * (Ys[forward] - Xs)) \
-                + back.T @ (w_backward[:, None] * (Ys - Xs[backward])) + pin * (at.T @ pinned)
+                + back.T @ (w_backward[:, None] * (Ys - Xs[backward])) + pinned_rhs
             previous = coefficients[:k].copy()
             coefficients[:k] = np.linalg.solve(system, rhs)
             if np.abs(basis @ (coefficients[:k] - previous)).max() < SETTLED:
