@@ -25,6 +25,7 @@ import numpy as np
 import scipy.optimize as opt
 import scipy.sparse as sp
 
+from .eigen import blas_threads
 from .errors import VolFMapsError
 from .mesh import tet_signed_volumes
 from .progress import CancelFlag, ProgressCallback, Reporter
@@ -292,25 +293,28 @@ def untangle(
     eps = float(start_eps) if start_eps is not None else 1.0 if info["inverted_before"] > 0 else 1e-10
     steps = 0
     if free_ids.size and len(tets) and (info["inverted_before"] > 0 or relax_valid):
-        for steps in range(1, max_outer + 1):
-            E_prev = energy(x, eps)[0]
-            inner = max(1, min(max_inner, max_evaluations - evaluations[0]))
-            res = opt.minimize(energy, x, args=(eps,), jac=True, method="L-BFGS-B",
-                               options={"maxiter": inner, "maxfun": inner + 20, "maxcor": 10, "gtol": 1e-7,
-                                        "ftol": 1e-12})
-            x = res.x
-            E = energy(x, eps)[0]
-            det = jacobians_of_free(x)[2]
-            det_min = float(det.min())
-            n_inv = int((det <= 0).sum())
-            report(min(steps / max_outer, 0.99), f"untangling: {n_inv} inverted tets, step {steps}")
-            sigma = max(1.0 - E / E_prev, 0.1)
-            mu = (1.0 - sigma) * float(_chi(eps, np.array([det_min]))[0])
-            eps = 2.0 * np.sqrt(mu * (mu - det_min)) if det_min < mu else 1e-10
-            if det_min > 0 and (stop_when_valid or abs(E_prev - E) / E < 1e-5):
-                break
-            if evaluations[0] >= max_evaluations:
-                break
+        # scipy >= 1.15's L-BFGS-B makes many small BLAS calls; with more than one OpenBLAS thread on a busy
+        # machine they cost 25x (scipy#22438, #23191: a 4,366-vertex placement 84-113 s, 3.5 s on one thread)
+        with blas_threads(1):
+            for steps in range(1, max_outer + 1):
+                E_prev = energy(x, eps)[0]
+                inner = max(1, min(max_inner, max_evaluations - evaluations[0]))
+                res = opt.minimize(energy, x, args=(eps,), jac=True, method="L-BFGS-B",
+                                   options={"maxiter": inner, "maxfun": inner + 20, "maxcor": 10, "gtol": 1e-7,
+                                            "ftol": 1e-12})
+                x = res.x
+                E = energy(x, eps)[0]
+                det = jacobians_of_free(x)[2]
+                det_min = float(det.min())
+                n_inv = int((det <= 0).sum())
+                report(min(steps / max_outer, 0.99), f"untangling: {n_inv} inverted tets, step {steps}")
+                sigma = max(1.0 - E / E_prev, 0.1)
+                mu = (1.0 - sigma) * float(_chi(eps, np.array([det_min]))[0])
+                eps = 2.0 * np.sqrt(mu * (mu - det_min)) if det_min < mu else 1e-10
+                if det_min > 0 and (stop_when_valid or abs(E_prev - E) / E < 1e-5):
+                    break
+                if evaluations[0] >= max_evaluations:
+                    break
     out = X0.copy()
     if steps:
         out[free] = x.reshape(-1, 3) * unit + centre
