@@ -19,11 +19,12 @@ import scipy.sparse.linalg as spla
 from .errors import VolFMapsError
 from .mesh import TriMesh, vertex_normals
 from .operators import surface_cotangent_stiffness, surface_mass
-from .placement import boundary_positions
+from .placement import boundary_positions, transfer_points
 from .progress import CancelFlag, ProgressCallback, Reporter
 from .tetrahedralize import SurfaceLocator
 
-__all__ = ["wrap", "wrap_defects", "wrap_quality", "facing_images", "COLLAPSED_SHARE", "FACING_RINGS",
+__all__ = ["wrap", "wrap_with_diagnostics", "wrap_defects", "WRAP_STARTS",
+           "wrap_quality", "facing_images", "COLLAPSED_SHARE", "FACING_RINGS",
            "FACING_CANDIDATES"]
 
 #: Rings of the source mesh over which :func:`facing_images` averages the rotation that carries each vertex's
@@ -153,11 +154,17 @@ def _facing_images(source: TriMesh, target: TriMesh, images: np.ndarray, edges: 
     return out
 
 
+#: The starts :func:`wrap` can relax from: ``"map"``, the matched vertices; ``"volume"``, the source's vertices carried
+#: through the placed volume; ``"auto"``, both where the match placed a volume, the one with fewer defects kept.
+WRAP_STARTS = ("auto", "map", "volume")
+
+
 def wrap(
     result,
     *,
     iterations: int = 30,
     pull: float = 3.0,
+    start: str = "auto",
     progress: ProgressCallback | None = None,
     cancel: CancelFlag = None,
 ) -> TriMesh:
@@ -166,13 +173,22 @@ def wrap(
     Parameters
     ----------
     result : MatchResult
-        From :func:`core.match`; its ``source_surface_map`` gives the starting images.
+        From :func:`core.match`; its ``source_surface_map`` gives the starting images, and its placed volume
+        (``transfer_volume=True``) a second start.
     iterations : int
         Relaxation steps (each: rotations, one sparse solve, a projection onto the target).
     pull : float
-        Weight of the pull towards the matched images, relative to the shape term, where the snapped mesh
-        is sound (around collapsed or flipped faces it is 50 times weaker, so the source's shape fills
-        them in); larger follows the correspondence more closely, and its noise with it.
+        Weight of the pull towards the starting images, relative to the shape term, where the start is sound
+        (around collapsed or flipped faces it is 50 times weaker, so the source's shape fills them in); larger
+        follows the correspondence more closely, and its noise with it.
+    start : {"auto", "map", "volume"}
+        Where the relaxation starts (:data:`WRAP_STARTS`). ``"map"``: each source vertex at its matched target
+        vertex (those facing the wrong way re-snapped, :func:`facing_images`): exact where the map is, but a map
+        between differently sized meshes sends several vertices to one, and their faces collapse. ``"volume"``:
+        each source vertex carried through the placed volume (:func:`core.transfer_points`; its tets are never
+        inverted, so the start does not fold), then onto the target: smoother, but only as fine as the tets.
+        ``"auto"`` (default): both relaxed for a third of the steps, and the one with fewer flipped or collapsed
+        faces (:func:`wrap_defects`) relaxed to the end; ties keep the map. Without a placed volume, the map.
     progress, cancel
         See :mod:`core.progress`.
 
@@ -181,6 +197,21 @@ def wrap(
     TriMesh
         ``result.source_surface``'s faces with every vertex on the target surface.
     """
+    return wrap_with_diagnostics(result, iterations=iterations, pull=pull, start=start, progress=progress,
+                                 cancel=cancel)[0]
+
+
+def wrap_with_diagnostics(
+    result,
+    *,
+    iterations: int = 30,
+    pull: float = 3.0,
+    start: str = "auto",
+    progress: ProgressCallback | None = None,
+    cancel: CancelFlag = None,
+) -> tuple[TriMesh, dict]:
+    """:func:`wrap`, and what it did: ``{"start": "map" | "volume", "defects_at_choice": {start: count},
+    "steps_at_choice": int}`` (the defect counts only when ``start="auto"`` compared two)."""
     report = Reporter(progress, cancel)
     source, target = result.source_surface, result.target_surface
     images = np.asarray(result.source_surface_map, dtype=np.int64)
@@ -188,35 +219,83 @@ def wrap(
         raise VolFMapsError("the match has no source-to-target map for every source vertex: run core.match again")
     if not (np.isfinite(pull) and pull >= 0 and int(iterations) >= 0):
         raise VolFMapsError("wrap needs iterations >= 0 and a finite pull >= 0")
+    if start not in WRAP_STARTS:
+        raise VolFMapsError(f"wrap: start must be one of {', '.join(WRAP_STARTS)}, got {start!r}")
+    has_volume = getattr(result, "transferred_volume", None) is not None \
+        and getattr(result, "source_tets", None) is not None
+    if start == "volume" and not has_volume:
+        raise VolFMapsError("wrap(start='volume') needs a match with a placed volume: run core.match with "
+                            "transfer_volume=True, or use start='map'")
+    iterations = int(iterations)
     scale = np.sqrt(target.area / max(source.area, 1e-300))
     rest = source.vertices * scale
     edges, w = _edge_weights(rest, source.faces)
-    start = boundary_positions(source.vertices, source, target, _facing_images(source, target, images, edges, w))
-    n = source.n_vertices
-    L = sp.coo_matrix((np.r_[w, w, -w, -w], (np.r_[edges[:, 0], edges[:, 1], edges[:, 0], edges[:, 1]],
-                                              np.r_[edges[:, 0], edges[:, 1], edges[:, 1], edges[:, 0]])),
-                      shape=(n, n)).tocsr()
-    mass = np.nan_to_num(np.asarray(surface_mass(rest, source.faces).diagonal()))
-    mass = np.maximum(mass, 1e-6 * max(float(mass.mean()), 1e-300))  # a vertex of degenerate faces only
-    # trust the images where the snapped mesh is sound; around collapsed or flipped faces let the shape decide
-    trusted = np.ones(n)
-    trusted[source.faces[_bad_faces(start, source.faces, target)].ravel()] = 0.0
-    pull_w = float(pull) * float(w.sum()) / max(float(mass.sum()), 1e-300) * mass * (0.02 + trusted)
-    solver = spla.splu((L + sp.diags(pull_w + 1e-12 * float(w.mean()))).tocsc())
-    e_rest = rest[edges[:, 1]] - rest[edges[:, 0]]
-    P = start.copy()
     locator = SurfaceLocator(target)
-    for it in range(int(iterations)):
-        report(it / max(int(iterations), 1), f"wrap: relaxing ({it + 1}/{iterations})")
-        R = _rotations(_covariances(P, edges, w, e_rest))
-        rotated = 0.5 * np.einsum("eij,ej->ei", R[edges[:, 0]] + R[edges[:, 1]], e_rest) * w[:, None]
-        b = np.zeros((n, 3))
+    names = ["map", "volume"] if start == "auto" and has_volume else [start if start != "auto" else "map"]
+    starts = []
+    for name in names:
+        if name == "map":
+            starts.append(boundary_positions(source.vertices, source, target,
+                                             _facing_images(source, target, images, edges, w)))
+        else:
+            starts.append(_onto(transfer_points(result, source.vertices), source.faces, locator, target))
+    relaxations = [_Relaxation(rest, source.faces, edges, w, p, target, pull, locator) for p in starts]
+    first = min(iterations, max(1, iterations // 3)) if len(relaxations) > 1 else iterations
+    work = first * len(relaxations) + iterations - first
+    done = 0
+    for name, relaxation in zip(names, relaxations):
+        for _ in range(first):
+            report(done / max(work, 1), f"wrap: relaxing from the {name} ({done + 1}/{work})")
+            relaxation.step()
+            done += 1
+    diagnostics: dict = {"steps_at_choice": first}
+    kept = 0
+    if len(relaxations) > 1:
+        counts = [int(wrap_defects(TriMesh(r.P, source.faces), target, source).sum()) for r in relaxations]
+        kept = int(np.argmin(counts))  # the first (the map) on a tie
+        diagnostics["defects_at_choice"] = dict(zip(names, counts))
+    diagnostics["start"] = names[kept]
+    chosen = relaxations[kept]
+    for _ in range(iterations - first):
+        report(done / max(work, 1), f"wrap: relaxing from the {names[kept]} ({done + 1}/{work})")
+        chosen.step()
+        done += 1
+    report(1.0, "wrap done")
+    return TriMesh(_apart(chosen.P, source.faces, source.vertices, target), source.faces), diagnostics
+
+
+class _Relaxation:
+    """One as-rigid-as-possible relaxation of ``faces`` on the target, pulled towards ``start`` (n, 3): the state
+    :func:`wrap` steps (rest shape (n, 3), unique edges (e, 2) and weights (e,), the factorised system)."""
+
+    def __init__(self, rest: np.ndarray, faces: np.ndarray, edges: np.ndarray, w: np.ndarray, start: np.ndarray,
+                 target: TriMesh, pull: float, locator) -> None:
+        n = len(rest)
+        L = sp.coo_matrix((np.r_[w, w, -w, -w], (np.r_[edges[:, 0], edges[:, 1], edges[:, 0], edges[:, 1]],
+                                                  np.r_[edges[:, 0], edges[:, 1], edges[:, 1], edges[:, 0]])),
+                          shape=(n, n)).tocsr()
+        mass = np.nan_to_num(np.asarray(surface_mass(rest, faces).diagonal()))
+        mass = np.maximum(mass, 1e-6 * max(float(mass.mean()), 1e-300))  # a vertex of degenerate faces only
+        # trust the start where it is sound; around collapsed or flipped faces let the shape decide
+        trusted = np.ones(n)
+        trusted[faces[_bad_faces(start, faces, target)].ravel()] = 0.0
+        self.pull_w = float(pull) * float(w.sum()) / max(float(mass.sum()), 1e-300) * mass * (0.02 + trusted)
+        self.solver = spla.splu((L + sp.diags(self.pull_w + 1e-12 * float(w.mean()))).tocsc())
+        self.edges, self.w, self.faces = edges, w, faces
+        self.e_rest = rest[edges[:, 1]] - rest[edges[:, 0]]
+        self.start, self.P = start, start.copy()
+        self.target, self.locator = target, locator
+
+    def step(self) -> None:
+        """Rotations, one sparse solve, the projection onto the target."""
+        edges, w = self.edges, self.w
+        R = _rotations(_covariances(self.P, edges, w, self.e_rest))
+        rotated = 0.5 * np.einsum("eij,ej->ei", R[edges[:, 0]] + R[edges[:, 1]], self.e_rest) * w[:, None]
+        b = np.zeros((len(self.P), 3))
         np.add.at(b, edges[:, 1], rotated)
         np.add.at(b, edges[:, 0], -rotated)
-        P = solver.solve(b + pull_w[:, None] * start)
-        P = _onto(P, source.faces, locator, target)
-    report(1.0, "wrap done")
-    return TriMesh(_apart(P, source.faces, source.vertices, target), source.faces)
+        self.P = _onto(self.solver.solve(b + self.pull_w[:, None] * self.start), self.faces, self.locator,
+                       self.target)
 
 
 def _apart(projected: np.ndarray, faces: np.ndarray, rest: np.ndarray, target: TriMesh) -> np.ndarray:

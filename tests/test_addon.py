@@ -390,6 +390,7 @@ def test_show_correspondence_and_retopologize(scene, ext):
     wrapped.data.attributes["volfmaps_wrap_defect"].data.foreach_get("value", defect)
     assert not defect.any()  # identical spheres: nothing flipped or collapsed
     assert wrapped.data.attributes.active.name == "volfmaps_wrap_defect"
+    assert wrapped["volfmaps_wrap_start"] == "map"  # both starts leave no defect: the tie keeps the matched vertices
 
 
 def test_retopologize_keeps_shape_keys_as_offsets(scene, ext):

@@ -8,7 +8,7 @@ from core import MatchOptions, TriMesh, match, read_mesh, wrap, wrap_defects
 from core.errors import VolFMapsError
 from core.pointmap import farthest_point_sampling
 from core.shapes import box_surface, icosphere
-from core.wrapping import facing_images, wrap_quality
+from core.wrapping import facing_images, wrap_quality, wrap_with_diagnostics
 
 
 def _normals(mesh):
@@ -116,3 +116,45 @@ def test_images_sent_across_a_thin_gap_are_brought_back_to_the_side_that_faces_r
     assert np.array_equal(facing_images(slab, slab, images), np.arange(slab.n_vertices))
     inside_out = TriMesh(V, slab.faces[:, ::-1])
     assert np.array_equal(facing_images(slab, inside_out, np.arange(slab.n_vertices)), np.arange(slab.n_vertices))
+
+
+def test_wrap_starts_from_the_map_without_a_placed_volume_and_on_a_tie():
+    """``start="auto"`` compares the two starts only where the match placed a volume, and keeps the matched
+    vertices when both leave as few defects (the identity map of a sphere: 0 and 0)."""
+    sphere = icosphere(3)
+    target = TriMesh(sphere.vertices * [1.4, 1.0, 0.7], sphere.faces)
+    flat = match(sphere, target, MatchOptions(correspondence="identity", transfer_volume=False, n_eigen=60,
+                                              k_final=40))
+    wrapped, how = wrap_with_diagnostics(flat)
+    assert how == {"steps_at_choice": 30, "start": "map"}
+    assert np.array_equal(wrapped.vertices, wrap(flat, start="map").vertices)
+    with pytest.raises(VolFMapsError, match="placed volume"):
+        wrap(flat, start="volume")
+    with pytest.raises(VolFMapsError, match="start must be one of"):
+        wrap(flat, start="surface")
+    placed = match(sphere, target, MatchOptions(correspondence="identity", n_eigen=60, k_final=40))
+    wrapped, how = wrap_with_diagnostics(placed)
+    assert how == {"steps_at_choice": 10, "defects_at_choice": {"map": 0, "volume": 0}, "start": "map"}
+    assert np.array_equal(wrapped.vertices, wrap(placed, start="map").vertices)
+    through_volume = wrap(placed, start="volume")  # the tets' resolution: close, not exact
+    assert 0.0 < np.linalg.norm(through_volume.vertices - target.vertices, axis=1).mean() < 0.05
+    assert not wrap_defects(through_volume, target, sphere).any()
+
+
+def test_wrap_of_cat_onto_lion_starts_through_the_placed_volume():
+    """Cat (7,207 vertices) -> lion (5,000), automatic: the map sends several cat vertices to one lion vertex, and
+    from those snapped images 57% of the faces start collapsed or flipped; relaxed, 1,318 of 14,410 stay flagged.
+    Carried through the placed volume (never inverted) the start folds 4-5% and the wrap flags 354-468 (four
+    fTetWild draws), and lies closer to the approximate truth (0.0329-0.0331 against 0.0342 x sqrt(area))."""
+    folder = data_file("surface/lion_cat/cat-00.off").parent
+    cat, lion = read_mesh(folder / "cat-00.off"), read_mesh(folder / "lion-00.off")
+    truth = np.loadtxt(folder / "lion2cat", dtype=np.int64).ravel()  # line i: the cat vertex of lion vertex i
+    r = match(cat, lion)
+    from_map = wrap(r, start="map")
+    wrapped, how = wrap_with_diagnostics(r)
+    assert how["start"] == "volume"
+    flagged = [int(wrap_defects(w, lion, cat).sum()) for w in (from_map, wrapped)]
+    assert flagged[1] <= 0.5 * flagged[0], flagged  # measured 0.27-0.36 x
+    errors = [np.linalg.norm(w.vertices[truth] - lion.vertices, axis=1).mean() / np.sqrt(lion.area)
+              for w in (from_map, wrapped)]
+    assert errors[1] <= 1.02 * errors[0], errors

@@ -9,10 +9,11 @@ import bpy
 import numpy as np
 from bpy.props import BoolProperty, EnumProperty, StringProperty
 
-from ..core import map_confidence, match, tetrahedralize, transfer_points, transfer_weights, wrap, wrap_defects
+from ..core import map_confidence, match, tetrahedralize, transfer_points, transfer_weights, wrap_defects
 from ..core.metrics import MIRRORED_SHARE
 from ..core.pipeline import SIZE_EVIDENCE, mesh_digest, tetrahedralize_key
 from ..core.transfer import weighted_lstsq
+from ..core.wrapping import wrap_with_diagnostics
 from . import state
 from .bridge import (
     PREFIX,
@@ -461,7 +462,8 @@ class VOLFMAPS_OT_retopologize(_PairOperator, bpy.types.Operator):
 
     def apply(self, context, payload, result, reused):
         source = bpy.data.objects[payload["source"]]
-        wrapped = wrap(result)  # laid on the target and relaxed: no vertex snapped onto another
+        # laid on the target and relaxed from the matched vertices or through the placed volume, whichever folds less
+        wrapped, how = wrap_with_diagnostics(result)
         positions = wrapped.vertices
         me = source.data.copy()  # keeps UVs, groups, materials and shape keys of the source topology
         me.name = f"{source.name}_wrapped"
@@ -476,12 +478,15 @@ class VOLFMAPS_OT_retopologize(_PairOperator, bpy.types.Operator):
         me.update()
         obj = bpy.data.objects.new(f"{source.name}_wrapped_to_{payload['target']}", me)
         context.scene.collection.objects.link(obj)  # identity matrix: positions are world space
+        obj[PREFIX + "wrap_start"] = how["start"]  # "map" or "volume": what the relaxation started from
+        started = "the matched vertices" if how["start"] == "map" else "the placed volume"
         if defects.any():
-            self.report({"WARNING"}, f"created {obj.name}: {int(defects.sum())} of {len(defects)} triangles flipped "
-                                     f"or collapsed; their vertices are marked in {PREFIX}wrap_defect (Edit Mode: "
-                                     "Select > By Attribute) to fix by hand or with landmarks")
+            self.report({"WARNING"}, f"created {obj.name} (from {started}): {int(defects.sum())} of {len(defects)} "
+                                     f"triangles flipped or collapsed; their vertices are marked in "
+                                     f"{PREFIX}wrap_defect (Edit Mode: Select > By Attribute) to fix by hand or "
+                                     "with landmarks")
         else:
-            self.report({"INFO"}, f"created {obj.name}: no flipped or collapsed triangles")
+            self.report({"INFO"}, f"created {obj.name} (from {started}): no flipped or collapsed triangles")
         return {"FINISHED"}
 
 
