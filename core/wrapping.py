@@ -186,7 +186,8 @@ def wrap(
         vertex (those facing the wrong way re-snapped, :func:`facing_images`): exact where the map is, but a map
         between differently sized meshes sends several vertices to one, and their faces collapse. ``"volume"``:
         each source vertex carried through the placed volume (:func:`core.transfer_points`; its tets are never
-        inverted, so the start does not fold), then onto the target: smoother, but only as fine as the tets.
+        inverted, so the start folds only where the projection onto the target does), then onto the target:
+        smoother, but only as fine as the tets.
         ``"auto"`` (default): both relaxed for a third of the steps, and the one with fewer flipped or collapsed
         faces (:func:`wrap_defects`) relaxed to the end; ties keep the map. Without a placed volume, the map.
     progress, cancel
@@ -210,8 +211,22 @@ def wrap_with_diagnostics(
     progress: ProgressCallback | None = None,
     cancel: CancelFlag = None,
 ) -> tuple[TriMesh, dict]:
-    """:func:`wrap`, and what it did: ``{"start": "map" | "volume", "defects_at_choice": {start: count},
-    "steps_at_choice": int}`` (the defect counts only when ``start="auto"`` compared two)."""
+    """:func:`wrap`, and what it did.
+
+    Parameters
+    ----------
+    result, iterations, pull, start, progress, cancel
+        As for :func:`wrap`.
+
+    Returns
+    -------
+    wrapped : TriMesh
+        What :func:`wrap` returns.
+    diagnostics : dict
+        ``"start"``: the start relaxed to the end (``"map"`` or ``"volume"``); ``"steps_at_choice"``: the steps
+        after which the starts were compared (all of them when only one was relaxed); ``"defects_at_choice"``
+        (only when ``start="auto"`` compared two): ``{start: faces flagged by wrap_defects}``.
+    """
     report = Reporter(progress, cancel)
     source, target = result.source_surface, result.target_surface
     images = np.asarray(result.source_surface_map, dtype=np.int64)
