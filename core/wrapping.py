@@ -189,7 +189,8 @@ def wrap(
         inverted, so the start folds only where the projection onto the target does), then onto the target:
         smoother, but only as fine as the tets.
         ``"auto"`` (default): both relaxed for a third of the steps, and the one with fewer flipped or collapsed
-        faces (:func:`wrap_defects`) relaxed to the end; ties keep the map. Without a placed volume, the map.
+        faces (:func:`wrap_defects`) relaxed to the end; ties keep the map, so a map with no defect after a third
+        of the steps is kept without relaxing the volume. Without a placed volume, the map.
     progress, cancel
         See :mod:`core.progress`.
 
@@ -225,7 +226,8 @@ def wrap_with_diagnostics(
     diagnostics : dict
         ``"start"``: the start relaxed to the end (``"map"`` or ``"volume"``); ``"steps_at_choice"``: the steps
         after which the starts were compared (all of them when only one was relaxed); ``"defects_at_choice"``
-        (only when ``start="auto"`` compared two): ``{start: faces flagged by wrap_defects}``.
+        (only when ``start="auto"`` had two): ``{start: faces flagged by wrap_defects}``, the volume absent when the
+        map had none (it is then not relaxed).
     """
     report = Reporter(progress, cancel)
     source, target = result.source_surface, result.target_surface
@@ -247,27 +249,30 @@ def wrap_with_diagnostics(
     edges, w = _edge_weights(rest, source.faces)
     locator = SurfaceLocator(target)
     names = ["map", "volume"] if start == "auto" and has_volume else [start if start != "auto" else "map"]
-    starts = []
-    for name in names:
-        if name == "map":
-            starts.append(boundary_positions(source.vertices, source, target,
-                                             _facing_images(source, target, images, edges, w)))
-        else:
-            starts.append(_onto(transfer_points(result, source.vertices), source.faces, locator, target))
-    relaxations = [_Relaxation(rest, source.faces, edges, w, p, target, pull, locator) for p in starts]
-    first = min(iterations, max(1, iterations // 3)) if len(relaxations) > 1 else iterations
-    work = first * len(relaxations) + iterations - first
+    first = min(iterations, max(1, iterations // 3)) if len(names) > 1 else iterations
+    work = first * len(names) + iterations - first
     done = 0
-    for name, relaxation in zip(names, relaxations):
+    relaxations: list[_Relaxation] = []
+    counts: list[int] = []
+    for name in names:
+        if counts and counts[0] == 0:
+            break  # the map left no defect: the volume cannot have fewer, and a tie keeps the map
+        if name == "map":
+            begin = boundary_positions(source.vertices, source, target,
+                                       _facing_images(source, target, images, edges, w))
+        else:
+            begin = _onto(transfer_points(result, source.vertices), source.faces, locator, target)
+        relaxation = _Relaxation(rest, source.faces, edges, w, begin, target, pull, locator)
         for _ in range(first):
             report(done / max(work, 1), f"wrap: relaxing from the {name} ({done + 1}/{work})")
             relaxation.step()
             done += 1
+        relaxations.append(relaxation)
+        if len(names) > 1:
+            counts.append(int(wrap_defects(TriMesh(relaxation.P, source.faces), target, source).sum()))
     diagnostics: dict = {"steps_at_choice": first}
-    kept = 0
-    if len(relaxations) > 1:
-        counts = [int(wrap_defects(TriMesh(r.P, source.faces), target, source).sum()) for r in relaxations]
-        kept = int(np.argmin(counts))  # the first (the map) on a tie
+    kept = int(np.argmin(counts)) if counts else 0  # the first (the map) on a tie
+    if counts:
         diagnostics["defects_at_choice"] = dict(zip(names, counts))
     diagnostics["start"] = names[kept]
     chosen = relaxations[kept]

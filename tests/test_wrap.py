@@ -120,7 +120,7 @@ def test_images_sent_across_a_thin_gap_are_brought_back_to_the_side_that_faces_r
 
 def test_wrap_starts_from_the_map_without_a_placed_volume_and_on_a_tie():
     """``start="auto"`` compares the two starts only where the match placed a volume, and keeps the matched
-    vertices when both leave as few defects (the identity map of a sphere: 0 and 0)."""
+    vertices, without relaxing the volume, when they leave no defect (the identity map of a sphere)."""
     sphere = icosphere(3)
     target = TriMesh(sphere.vertices * [1.4, 1.0, 0.7], sphere.faces)
     flat = match(sphere, target, MatchOptions(correspondence="identity", transfer_volume=False, n_eigen=60,
@@ -134,7 +134,7 @@ def test_wrap_starts_from_the_map_without_a_placed_volume_and_on_a_tie():
         wrap(flat, start="surface")
     placed = match(sphere, target, MatchOptions(correspondence="identity", n_eigen=60, k_final=40))
     wrapped, how = wrap_with_diagnostics(placed)
-    assert how == {"steps_at_choice": 10, "defects_at_choice": {"map": 0, "volume": 0}, "start": "map"}
+    assert how == {"steps_at_choice": 10, "defects_at_choice": {"map": 0}, "start": "map"}  # the volume not needed
     assert np.array_equal(wrapped.vertices, wrap(placed, start="map").vertices)
     through_volume = wrap(placed, start="volume")  # the tets' resolution: close, not exact
     assert 0.0 < np.linalg.norm(through_volume.vertices - target.vertices, axis=1).mean() < 0.05
