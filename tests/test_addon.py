@@ -390,7 +390,15 @@ def test_show_correspondence_and_retopologize(scene, ext):
     wrapped.data.attributes["volfmaps_wrap_defect"].data.foreach_get("value", defect)
     assert not defect.any()  # identical spheres: nothing flipped or collapsed
     assert wrapped.data.attributes.active.name == "volfmaps_wrap_defect"
-    assert wrapped["volfmaps_wrap_start"] == "map"  # both starts leave no defect: the tie keeps the matched vertices
+    assert wrapped["volfmaps_wrap_start"] == "map"  # the map leaves no defect: the volume is not needed
+    # asked to start through the placed volume: identical spheres place the volume on itself, so the same wrap
+    assert bpy.ops.volfmaps.retopologize(start="VOLUME") == {"FINISHED"}
+    through = bpy.data.objects["Src_wrapped_to_Tgt.001"]
+    assert through["volfmaps_wrap_start"] == "volume"
+    co_volume = np.zeros(len(through.data.vertices) * 3, dtype=np.float32)
+    through.data.vertices.foreach_get("co", co_volume)
+    gap = np.linalg.norm(co_volume.reshape(-1, 3) - co.reshape(-1, 3), axis=1)
+    assert gap.max() < 1e-4, gap.max()  # measured 1e-15 on average
 
 
 def test_retopologize_keeps_shape_keys_as_offsets(scene, ext):

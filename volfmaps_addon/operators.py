@@ -460,10 +460,26 @@ class VOLFMAPS_OT_retopologize(_PairOperator, bpy.types.Operator):
     bl_label = "Retopologize"
     bl_options = {"REGISTER", "UNDO"}
 
+    start: EnumProperty(
+        name="Start from",
+        items=[("AUTO", "Automatic", "The matched vertices or the placed volume, whichever leaves fewer flipped or "
+                                     "collapsed triangles"),
+               ("MAP", "Matched vertices", "Each source vertex at its matched target vertex: exact where the map is"),
+               ("VOLUME", "Placed volume", "Each source vertex carried through the placed volume: smoother where "
+                                           "the meshes differ in size")],
+        default="AUTO",
+        description="Where the relaxation on the target starts",
+    )
+
     def apply(self, context, payload, result, reused):
         source = bpy.data.objects[payload["source"]]
+        start = self.start.lower()
+        if start == "volume" and getattr(result, "transferred_volume", None) is None:
+            self.report({"ERROR"}, "Start from Placed volume: this match placed no volume (matched with "
+                                   "--no-volume?); use Automatic or Matched vertices")
+            return {"CANCELLED"}
         # laid on the target and relaxed from the matched vertices or through the placed volume, whichever folds less
-        wrapped, how = wrap_with_diagnostics(result)
+        wrapped, how = wrap_with_diagnostics(result, start=start)
         positions = wrapped.vertices
         me = source.data.copy()  # keeps UVs, groups, materials and shape keys of the source topology
         me.name = f"{source.name}_wrapped"
