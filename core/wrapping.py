@@ -225,7 +225,7 @@ def wrap_with_diagnostics(
         What :func:`wrap` returns.
     diagnostics : dict
         ``"start"``: the start relaxed to the end (``"map"`` or ``"volume"``); ``"steps_at_choice"``: the steps
-        after which the starts were compared (all of them when only one was relaxed); ``"defects_at_choice"``
+        after which the starts were compared (all of them when only one start was possible); ``"defects_at_choice"``
         (only when ``start="auto"`` had two): ``{start: faces flagged by wrap_defects}``, the volume absent when the
         map had none (it is then not relaxed).
     """
@@ -261,7 +261,13 @@ def wrap_with_diagnostics(
             begin = boundary_positions(source.vertices, source, target,
                                        _facing_images(source, target, images, edges, w))
         else:
-            begin = _onto(transfer_points(result, source.vertices), source.faces, locator, target)
+            carried = transfer_points(result, source.vertices)
+            if not np.isfinite(carried).all():
+                if start == "volume":
+                    raise VolFMapsError("wrap(start='volume'): the placed volume carries some source vertices to "
+                                        "no finite place; use start='map'")
+                break  # "auto": the map alone
+            begin = _onto(carried, source.faces, locator, target)
         relaxation = _Relaxation(rest, source.faces, edges, w, begin, target, pull, locator)
         for _ in range(first):
             report(done / max(work, 1), f"wrap: relaxing from the {name} ({done + 1}/{work})")

@@ -158,3 +158,20 @@ def test_wrap_of_cat_onto_lion_starts_through_the_placed_volume():
     errors = [np.linalg.norm(w.vertices[truth] - lion.vertices, axis=1).mean() / np.sqrt(lion.area)
               for w in (from_map, wrapped)]
     assert errors[1] <= 1.02 * errors[0], errors
+
+
+def test_a_volume_that_carries_vertices_nowhere_leaves_the_map(monkeypatch):
+    """A placed volume whose carried points are not finite: ``"auto"`` keeps the map, ``"volume"`` says why it
+    cannot start there (both with the map judged defective, so the volume start is reached)."""
+    from core import wrapping
+
+    sphere = icosphere(2)
+    placed = match(sphere, TriMesh(sphere.vertices * [1.2, 1.0, 0.8], sphere.faces),
+                   MatchOptions(correspondence="identity", n_eigen=40, k_final=30))
+    monkeypatch.setattr(wrapping, "transfer_points", lambda result, points: np.full(points.shape, np.nan))
+    monkeypatch.setattr(wrapping, "wrap_defects", lambda wrapped, target, rest=None: np.ones(wrapped.n_faces, bool))
+    wrapped, how = wrap_with_diagnostics(placed)
+    assert how == {"steps_at_choice": 10, "defects_at_choice": {"map": sphere.n_faces}, "start": "map"}
+    assert np.isfinite(wrapped.vertices).all()
+    with pytest.raises(VolFMapsError, match="no finite place"):
+        wrap(placed, start="volume")
