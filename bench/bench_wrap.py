@@ -50,7 +50,6 @@ def _pair(prefix: str) -> tuple[dict, bool]:
 
 def case(prefix: str) -> dict:
     import core
-    from core.wrapping import wrap_with_diagnostics
 
     pair, landmarks = _pair(prefix)
     options = core.MatchOptions(**({"correspondence": "landmarks", "landmarks": truth_landmarks(pair)}
@@ -68,7 +67,8 @@ def case(prefix: str) -> dict:
                  "match_s": r.diagnostics["total_seconds"]}
     for start in ("map", "volume", "auto"):
         began = time.perf_counter()
-        wrapped, how = wrap_with_diagnostics(r, start=start)
+        how: dict = {}
+        wrapped = core.wrap(r, start=start, stats=how)
         out[f"{start}_s"] = time.perf_counter() - began
         out[f"{start}_flagged"] = int(core.wrap_defects(wrapped, t, s).sum())
         out[f"{start}_error"] = float(np.linalg.norm(wrapped.vertices[gt[covered]] - t.vertices[covered],

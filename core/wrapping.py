@@ -23,7 +23,7 @@ from .placement import boundary_positions, transfer_points
 from .progress import CancelFlag, ProgressCallback, Reporter
 from .tetrahedralize import SurfaceLocator
 
-__all__ = ["wrap", "wrap_with_diagnostics", "wrap_defects", "WRAP_STARTS",
+__all__ = ["wrap", "wrap_defects", "WRAP_STARTS",
            "wrap_quality", "facing_images", "COLLAPSED_SHARE", "FACING_RINGS",
            "FACING_CANDIDATES"]
 
@@ -165,6 +165,7 @@ def wrap(
     iterations: int = 30,
     pull: float = 3.0,
     start: str = "auto",
+    stats: dict | None = None,
     progress: ProgressCallback | None = None,
     cancel: CancelFlag = None,
 ) -> TriMesh:
@@ -191,6 +192,11 @@ def wrap(
         ``"auto"`` (default): both relaxed for a third of the steps, and the one with fewer flipped or collapsed
         faces (:func:`wrap_defects`) relaxed to the end; ties keep the map, so a map with no defect after a third
         of the steps is kept without relaxing the volume. Without a placed volume, the map.
+    stats : dict, optional
+        Filled with what the wrap did: ``"start"``, the start relaxed to the end (``"map"`` or ``"volume"``);
+        ``"steps_at_choice"``, the steps after which the starts were compared (all of them when only one start was
+        possible); ``"defects_at_choice"`` (only when ``start="auto"`` had two), ``{start: faces flagged by
+        wrap_defects}``, the volume absent when the map had none (it is then not relaxed).
     progress, cancel
         See :mod:`core.progress`.
 
@@ -198,36 +204,6 @@ def wrap(
     -------
     TriMesh
         ``result.source_surface``'s faces with every vertex on the target surface.
-    """
-    return wrap_with_diagnostics(result, iterations=iterations, pull=pull, start=start, progress=progress,
-                                 cancel=cancel)[0]
-
-
-def wrap_with_diagnostics(
-    result,
-    *,
-    iterations: int = 30,
-    pull: float = 3.0,
-    start: str = "auto",
-    progress: ProgressCallback | None = None,
-    cancel: CancelFlag = None,
-) -> tuple[TriMesh, dict]:
-    """:func:`wrap`, and what it did.
-
-    Parameters
-    ----------
-    result, iterations, pull, start, progress, cancel
-        As for :func:`wrap`.
-
-    Returns
-    -------
-    wrapped : TriMesh
-        What :func:`wrap` returns.
-    diagnostics : dict
-        ``"start"``: the start relaxed to the end (``"map"`` or ``"volume"``); ``"steps_at_choice"``: the steps
-        after which the starts were compared (all of them when only one start was possible); ``"defects_at_choice"``
-        (only when ``start="auto"`` had two): ``{start: faces flagged by wrap_defects}``, the volume absent when the
-        map had none (it is then not relaxed).
     """
     report = Reporter(progress, cancel)
     source, target = result.source_surface, result.target_surface
@@ -276,18 +252,17 @@ def wrap_with_diagnostics(
         relaxations.append(relaxation)
         if len(names) > 1:
             counts.append(int(wrap_defects(TriMesh(relaxation.P, source.faces), target, source).sum()))
-    diagnostics: dict = {"steps_at_choice": first}
     kept = int(np.argmin(counts)) if counts else 0  # the first (the map) on a tie
-    if counts:
-        diagnostics["defects_at_choice"] = dict(zip(names, counts))
-    diagnostics["start"] = names[kept]
+    if stats is not None:
+        stats.update({"steps_at_choice": first, **({"defects_at_choice": dict(zip(names, counts))} if counts else {}),
+                      "start": names[kept]})
     chosen = relaxations[kept]
     for _ in range(iterations - first):
         report(done / max(work, 1), f"wrap: relaxing from the {names[kept]} ({done + 1}/{work})")
         chosen.step()
         done += 1
     report(1.0, "wrap done")
-    return TriMesh(_apart(chosen.P, source.faces, source.vertices, target), source.faces), diagnostics
+    return TriMesh(_apart(chosen.P, source.faces, source.vertices, target), source.faces)
 
 
 class _Relaxation:

@@ -8,7 +8,7 @@ from core import MatchOptions, TriMesh, match, read_mesh, wrap, wrap_defects
 from core.errors import VolFMapsError
 from core.pointmap import farthest_point_sampling
 from core.shapes import box_surface, icosphere
-from core.wrapping import facing_images, wrap_quality, wrap_with_diagnostics
+from core.wrapping import facing_images, wrap_quality
 
 
 def _normals(mesh):
@@ -125,7 +125,8 @@ def test_wrap_starts_from_the_map_without_a_placed_volume_and_on_a_tie():
     target = TriMesh(sphere.vertices * [1.4, 1.0, 0.7], sphere.faces)
     flat = match(sphere, target, MatchOptions(correspondence="identity", transfer_volume=False, n_eigen=60,
                                               k_final=40))
-    wrapped, how = wrap_with_diagnostics(flat)
+    how: dict = {}
+    wrapped = wrap(flat, stats=how)
     assert how == {"steps_at_choice": 30, "start": "map"}
     assert np.array_equal(wrapped.vertices, wrap(flat, start="map").vertices)
     with pytest.raises(VolFMapsError, match="placed volume"):
@@ -133,7 +134,8 @@ def test_wrap_starts_from_the_map_without_a_placed_volume_and_on_a_tie():
     with pytest.raises(VolFMapsError, match="start must be one of"):
         wrap(flat, start="surface")
     placed = match(sphere, target, MatchOptions(correspondence="identity", n_eigen=60, k_final=40))
-    wrapped, how = wrap_with_diagnostics(placed)
+    how = {}
+    wrapped = wrap(placed, stats=how)
     assert how == {"steps_at_choice": 10, "defects_at_choice": {"map": 0}, "start": "map"}  # the volume not needed
     assert np.array_equal(wrapped.vertices, wrap(placed, start="map").vertices)
     through_volume = wrap(placed, start="volume")  # the tets' resolution: close, not exact
@@ -151,7 +153,8 @@ def test_wrap_of_cat_onto_lion_starts_through_the_placed_volume():
     truth = np.loadtxt(folder / "lion2cat", dtype=np.int64).ravel()  # line i: the cat vertex of lion vertex i
     r = match(cat, lion)
     from_map = wrap(r, start="map")
-    wrapped, how = wrap_with_diagnostics(r)
+    how: dict = {}
+    wrapped = wrap(r, stats=how)
     assert how["start"] == "volume"
     flagged = [int(wrap_defects(w, lion, cat).sum()) for w in (from_map, wrapped)]
     assert flagged[1] <= 0.5 * flagged[0], flagged  # measured 0.27-0.36 x
@@ -170,7 +173,8 @@ def test_a_volume_that_carries_vertices_nowhere_leaves_the_map(monkeypatch):
                    MatchOptions(correspondence="identity", n_eigen=40, k_final=30))
     monkeypatch.setattr(wrapping, "transfer_points", lambda result, points: np.full(points.shape, np.nan))
     monkeypatch.setattr(wrapping, "wrap_defects", lambda wrapped, target, rest=None: np.ones(wrapped.n_faces, bool))
-    wrapped, how = wrap_with_diagnostics(placed)
+    how: dict = {}
+    wrapped = wrap(placed, stats=how)
     assert how == {"steps_at_choice": 10, "defects_at_choice": {"map": sphere.n_faces}, "start": "map"}
     assert np.isfinite(wrapped.vertices).all()
     with pytest.raises(VolFMapsError, match="no finite place"):

@@ -9,11 +9,10 @@ import bpy
 import numpy as np
 from bpy.props import BoolProperty, EnumProperty, StringProperty
 
-from ..core import map_confidence, match, tetrahedralize, transfer_points, transfer_weights, wrap_defects
+from ..core import map_confidence, match, tetrahedralize, transfer_points, transfer_weights, wrap, wrap_defects
 from ..core.metrics import MIRRORED_SHARE
 from ..core.pipeline import SIZE_EVIDENCE, mesh_digest, tetrahedralize_key
 from ..core.transfer import weighted_lstsq
-from ..core.wrapping import wrap_with_diagnostics
 from . import state
 from .bridge import (
     PREFIX,
@@ -479,7 +478,8 @@ class VOLFMAPS_OT_retopologize(_PairOperator, bpy.types.Operator):
                                    "--no-volume?); use Automatic or Matched vertices")
             return {"CANCELLED"}
         # laid on the target and relaxed from the matched vertices or through the placed volume, whichever folds less
-        wrapped, how = wrap_with_diagnostics(result, start=start)
+        how: dict = {}
+        wrapped = wrap(result, start=start, stats=how)
         positions = wrapped.vertices
         me = source.data.copy()  # keeps UVs, groups, materials and shape keys of the source topology
         me.name = f"{source.name}_wrapped"
