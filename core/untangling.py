@@ -296,25 +296,9 @@ def untangle(
         # scipy >= 1.15's L-BFGS-B makes many small BLAS calls; with more than one OpenBLAS thread on a busy
         # machine they cost 25x (scipy#22438, #23191: a 4,366-vertex placement 84-113 s, 3.5 s on one thread)
         with blas_threads(1):
-            for steps in range(1, max_outer + 1):
-                E_prev = energy(x, eps)[0]
-                inner = max(1, min(max_inner, max_evaluations - evaluations[0]))
-                res = opt.minimize(energy, x, args=(eps,), jac=True, method="L-BFGS-B",
-                                   options={"maxiter": inner, "maxfun": inner + 20, "maxcor": 10, "gtol": 1e-7,
-                                            "ftol": 1e-12})
-                x = res.x
-                E = energy(x, eps)[0]
-                det = jacobians_of_free(x)[2]
-                det_min = float(det.min())
-                n_inv = int((det <= 0).sum())
-                report(min(steps / max_outer, 0.99), f"untangling: {n_inv} inverted tets, step {steps}")
-                sigma = max(1.0 - E / E_prev, 0.1)
-                mu = (1.0 - sigma) * float(_chi(eps, np.array([det_min]))[0])
-                eps = 2.0 * np.sqrt(mu * (mu - det_min)) if det_min < mu else 1e-10
-                if det_min > 0 and (stop_when_valid or abs(E_prev - E) / E < 1e-5):
-                    break
-                if evaluations[0] >= max_evaluations:
-                    break
+            x, steps = _barrier_steps(energy, lambda x: jacobians_of_free(x)[2], x, eps, evaluations,
+                                      max_outer=max_outer, max_inner=max_inner, max_evaluations=max_evaluations,
+                                      stop_when_valid=stop_when_valid, report=report)
     out = X0.copy()
     if steps:
         out[free] = x.reshape(-1, 3) * unit + centre
@@ -332,3 +316,35 @@ def untangle(
         stats.update(info)
     report(1.0, f"untangling done: {info['inverted_after']} inverted tets")
     return out
+
+
+def _barrier_steps(energy, determinants, x: np.ndarray, eps: float, evaluations: list[int], *, max_outer: int,
+                   max_inner: int, max_evaluations: int, stop_when_valid: bool, report: Reporter
+                   ) -> tuple[np.ndarray, int]:
+    """The outer loop of the untangling: L-BFGS-B on ``energy(x, eps)`` (value, gradient), ``eps`` lowered after
+    each step as in Garanzha et al. 2021 from the smallest of ``determinants(x)`` (T,).
+
+    Returns the free coordinates (3 m,) reached and the number of outer steps taken; ``evaluations[0]`` counts
+    the energy evaluations (``energy`` increments it).
+    """
+    steps = 0
+    for steps in range(1, max_outer + 1):
+        E_prev = energy(x, eps)[0]
+        inner = max(1, min(max_inner, max_evaluations - evaluations[0]))
+        res = opt.minimize(energy, x, args=(eps,), jac=True, method="L-BFGS-B",
+                           options={"maxiter": inner, "maxfun": inner + 20, "maxcor": 10, "gtol": 1e-7,
+                                    "ftol": 1e-12})
+        x = res.x
+        E = energy(x, eps)[0]
+        det = determinants(x)
+        det_min = float(det.min())
+        n_inv = int((det <= 0).sum())
+        report(min(steps / max_outer, 0.99), f"untangling: {n_inv} inverted tets, step {steps}")
+        sigma = max(1.0 - E / E_prev, 0.1)
+        mu = (1.0 - sigma) * float(_chi(eps, np.array([det_min]))[0])
+        eps = 2.0 * np.sqrt(mu * (mu - det_min)) if det_min < mu else 1e-10
+        if det_min > 0 and (stop_when_valid or abs(E_prev - E) / E < 1e-5):
+            break
+        if evaluations[0] >= max_evaluations:
+            break
+    return x, steps

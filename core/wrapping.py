@@ -65,12 +65,20 @@ def _target_normals_under(vertices: np.ndarray, faces: np.ndarray, target: TriMe
     return _face_normals(target.vertices, target.faces[face])
 
 
+def _flipped(vertices: np.ndarray, faces: np.ndarray, target: TriMesh) -> np.ndarray:
+    """(f,) bool: faces whose normal opposes the target's normal under their centroid."""
+    return np.einsum("ij,ij->i", _face_normals(vertices, faces), _target_normals_under(vertices, faces, target)) <= 0
+
+
 def _bad_faces(positions: np.ndarray, faces: np.ndarray, target: TriMesh) -> np.ndarray:
-    """(f,) bool: faces collapsed (area below 1% of the mean) or flipped against the target's normal."""
-    normals = _face_normals(positions, faces)
-    area = np.linalg.norm(normals, axis=1)
-    up = _target_normals_under(positions, faces, target)
-    return (area <= 0.01 * max(float(area.mean()), 1e-300)) | (np.einsum("ij,ij->i", normals, up) <= 0)
+    """(f,) bool: faces flipped (:func:`_flipped`) or collapsed (area below 1% of the mean face's).
+
+    The relaxation's trust in its start; :func:`wrap_defects` (for the user) judges collapse against each face's
+    own source area instead. Using that here too was not measured, so the wraps keep the test they were measured
+    with.
+    """
+    area = np.linalg.norm(_face_normals(positions, faces), axis=1)
+    return (area <= 0.01 * max(float(area.mean()), 1e-300)) | _flipped(positions, faces, target)
 
 
 def _rotations(covariance: np.ndarray) -> np.ndarray:
@@ -356,8 +364,7 @@ def wrap_defects(wrapped: TriMesh, target: TriMesh, rest: TriMesh | None = None)
         side of the fold may be missed (``docs/matching.md``).
     """
     V, F = wrapped.vertices, wrapped.faces
-    normals = _face_normals(V, F)
-    flipped = np.einsum("ij,ij->i", normals, _target_normals_under(V, F, target)) <= 0
+    flipped = _flipped(V, F, target)
     if rest is None:
         return flipped
     if rest.faces.shape != F.shape or not np.array_equal(rest.faces, F):
@@ -365,7 +372,7 @@ def wrap_defects(wrapped: TriMesh, target: TriMesh, rest: TriMesh | None = None)
     rest_area = np.linalg.norm(_face_normals(rest.vertices, F), axis=1)
     rest_area *= target.area / max(rest.area, 1e-300)
     judged = rest_area > 1e-12 * max(float(rest_area.max(initial=0.0)), 1e-300)  # degenerate on the source already
-    return judged & (flipped | (np.linalg.norm(normals, axis=1) < COLLAPSED_SHARE * rest_area))
+    return judged & (flipped | (np.linalg.norm(_face_normals(V, F), axis=1) < COLLAPSED_SHARE * rest_area))
 
 
 def wrap_quality(wrapped: TriMesh, target: TriMesh, reference_normals: np.ndarray | None = None) -> dict:
