@@ -5,7 +5,8 @@ truth landmarks and automatic, FAUST_r, TOSCA dog and horse, cat -> lion; or a m
 by (1.15, 1, 0.9)), in its own process: the default match, then the wrap from each start. Reports the faces
 ``core.wrap_defects`` flags, the mean distance of the wrapped source vertices from their true places
 (``/ sqrt(area)``; metres on FAUST), on FAUST and the messy copies the faces flipped against the true target's
-faces (same connectivity), the start ``"auto"`` kept and each wrap's time. Prints a table and writes
+faces (same connectivity), the start ``"auto"`` kept and each wrap's time; ``unmended``: ``"auto"`` without
+:func:`core.mend_defects` (``mend_steps=0``). Prints a table and writes
 bench/results/wrap.json (wrap_messy.json for the messy copies alone).
 
     python bench/bench_wrap.py [--pairs "FAUST 5" FAUST FAUST_r dog horse cat cow airplane ant suzanne]
@@ -65,18 +66,19 @@ def case(prefix: str) -> dict:
     unit = 1.0 if faust else float(np.sqrt(t.area))
     out: dict = {"pair": pair["name"] + (", 5 landmarks" if landmarks else ""), "faces": s.n_faces,
                  "match_s": r.diagnostics["total_seconds"]}
-    for start in ("map", "volume", "auto"):
+    for label, start, mend_steps in (("map", "map", core.MEND_STEPS), ("volume", "volume", core.MEND_STEPS),
+                                     ("auto", "auto", core.MEND_STEPS), ("unmended", "auto", 0)):
         began = time.perf_counter()
         how: dict = {}
-        wrapped = core.wrap(r, start=start, stats=how)
-        out[f"{start}_s"] = time.perf_counter() - began
-        out[f"{start}_flagged"] = int(core.wrap_defects(wrapped, t, s).sum())
-        out[f"{start}_error"] = float(np.linalg.norm(wrapped.vertices[gt[covered]] - t.vertices[covered],
+        wrapped = core.wrap(r, start=start, mend_steps=mend_steps, stats=how)
+        out[f"{label}_s"] = time.perf_counter() - began
+        out[f"{label}_flagged"] = int(core.wrap_defects(wrapped, t, s).sum())
+        out[f"{label}_error"] = float(np.linalg.norm(wrapped.vertices[gt[covered]] - t.vertices[covered],
                                                      axis=1).mean() / unit)
         if faust or prefix in MESSY:
             facing = np.einsum("ij,ij->i", _normals(wrapped.vertices, s.faces), _normals(t.vertices, t.faces))
-            out[f"{start}_truth_flips"] = int((facing < 0).sum())
-        if start == "auto":
+            out[f"{label}_truth_flips"] = int((facing < 0).sum())
+        if label == "auto":
             out["auto_kept"] = how["start"]
             out["defects_at_choice"] = how.get("defects_at_choice")
     return out
@@ -92,9 +94,10 @@ def main() -> None:
     for prefix in args.pairs:
         rows.append(isolated(case, prefix))
         print(rows[-1], flush=True)
-    print_table(rows, ["pair", "faces", "map_flagged", "volume_flagged", "auto_flagged", "auto_kept", "map_error",
-                       "volume_error", "auto_error", "map_truth_flips", "volume_truth_flips", "auto_truth_flips",
-                       "map_s", "volume_s", "auto_s", "error"])
+    print_table(rows, ["pair", "faces", "map_flagged", "volume_flagged", "auto_flagged", "unmended_flagged",
+                       "auto_kept", "map_error", "volume_error", "auto_error", "unmended_error", "map_truth_flips",
+                       "volume_truth_flips", "auto_truth_flips", "unmended_truth_flips", "map_s", "volume_s", "auto_s",
+                       "unmended_s", "error"])
     name = "wrap_messy" if all(p in MESSY for p in args.pairs) else "wrap"
     print(f"wrote {write_results(name, rows)}")
 

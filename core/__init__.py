@@ -38,7 +38,7 @@ from .precise import SurfacePoints
 from .rigging import transfer_weights
 from .tetrahedralize import PRESETS, SurfaceEmbedding, embed_surface, tet_quality, tetrahedralize
 from .untangling import untangle
-from .wrapping import wrap, wrap_defects
+from .wrapping import MEND_STEPS, mend_defects, wrap, wrap_defects
 
 __version__ = "0.1.0"
 
@@ -83,5 +83,7 @@ __all__ = [
     "untangle",
     "wrap",
     "wrap_defects",
+    "mend_defects",
+    "MEND_STEPS",
     "write_mesh",
 ]

@@ -23,7 +23,7 @@ from .placement import boundary_positions, transfer_points
 from .progress import CancelFlag, ProgressCallback, Reporter
 from .tetrahedralize import SurfaceLocator
 
-__all__ = ["wrap", "wrap_defects", "WRAP_STARTS",
+__all__ = ["wrap", "wrap_defects", "mend_defects", "WRAP_STARTS", "MEND_STEPS",
            "wrap_quality", "facing_images", "COLLAPSED_SHARE", "FACING_RINGS",
            "FACING_CANDIDATES"]
 
@@ -37,6 +37,11 @@ FACING_CANDIDATES = 32
 #: A wrapped face counts as collapsed when its area is below this share of its own area on the source, the source
 #: scaled to the target's area (:func:`wrap_defects`).
 COLLAPSED_SHARE = 0.01
+
+#: Steps of :func:`mend_defects` after the relaxation (each: the vertices of flagged faces and their neighbours
+#: moved halfway to their neighbours' cotangent-weighted centroid, then back onto the target). Measured on the
+#: shared pairs (``docs/matching.md``): 20 steps leave 8-20% more flagged faces than 40, 80 at most 11% fewer.
+MEND_STEPS = 40
 
 
 def _edge_weights(vertices: np.ndarray, faces: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
@@ -173,6 +178,7 @@ def wrap(
     iterations: int = 30,
     pull: float = 3.0,
     start: str = "auto",
+    mend_steps: int = MEND_STEPS,
     stats: dict | None = None,
     progress: ProgressCallback | None = None,
     cancel: CancelFlag = None,
@@ -200,11 +206,14 @@ def wrap(
         ``"auto"`` (default): both relaxed for a third of the steps, and the one with fewer flipped or collapsed
         faces (:func:`wrap_defects`) relaxed to the end; ties keep the map, so a map with no defect after a third
         of the steps is kept without relaxing the volume. Without a placed volume, the map.
+    mend_steps : int
+        Steps of :func:`mend_defects` on the faces still flagged after the relaxation (0: none).
     stats : dict, optional
         Filled with what the wrap did: ``"start"``, the start relaxed to the end (``"map"`` or ``"volume"``);
         ``"steps_at_choice"``, the steps after which the starts were compared (all of them when only one start was
         possible); ``"defects_at_choice"`` (only when ``start="auto"`` had two), ``{start: faces flagged by
-        wrap_defects}``, the volume absent when the map had none (it is then not relaxed).
+        wrap_defects}``, the volume absent when the map had none (it is then not relaxed); ``"defects_before_mend"``
+        and ``"defects"``, the faces flagged before and after :func:`mend_defects`.
     progress, cancel
         See :mod:`core.progress`.
 
@@ -218,8 +227,8 @@ def wrap(
     images = np.asarray(result.source_surface_map, dtype=np.int64)
     if images.shape != (source.n_vertices,):
         raise VolFMapsError("the match has no source-to-target map for every source vertex: run core.match again")
-    if not (np.isfinite(pull) and pull >= 0 and int(iterations) >= 0):
-        raise VolFMapsError("wrap needs iterations >= 0 and a finite pull >= 0")
+    if not (np.isfinite(pull) and pull >= 0 and int(iterations) >= 0 and int(mend_steps) >= 0):
+        raise VolFMapsError("wrap needs iterations >= 0, mend_steps >= 0 and a finite pull >= 0")
     if start not in WRAP_STARTS:
         raise VolFMapsError(f"wrap: start must be one of {', '.join(WRAP_STARTS)}, got {start!r}")
     has_volume = getattr(result, "transferred_volume", None) is not None \
@@ -265,12 +274,15 @@ def wrap(
         stats.update({"steps_at_choice": first, **({"defects_at_choice": dict(zip(names, counts))} if counts else {}),
                       "start": names[kept]})
     chosen = relaxations[kept]
+    work += int(mend_steps)
     for _ in range(iterations - first):
         report(done / max(work, 1), f"wrap: relaxing from the {names[kept]} ({done + 1}/{work})")
         chosen.step()
         done += 1
+    mended = mend_defects(chosen.P, source.faces, rest, target, steps=int(mend_steps), edges=edges, weights=w,
+                          locator=locator, stats=stats, progress=report.sub(done / max(work, 1), 1.0))
     report(1.0, "wrap done")
-    return TriMesh(_apart(chosen.P, source.faces, source.vertices, target), source.faces)
+    return TriMesh(_apart(mended, source.faces, source.vertices, target), source.faces)
 
 
 class _Relaxation:
@@ -341,6 +353,112 @@ def _onto(P: np.ndarray, faces: np.ndarray, locator, target: TriMesh) -> np.ndar
     return np.einsum("mk,mkd->md", weights, target.vertices[target.faces[face]])
 
 
+def _defects(P: np.ndarray, faces: np.ndarray, target: TriMesh, rest_area: np.ndarray) -> np.ndarray:
+    """(f,) bool: of ``faces`` (f, 3) on ``P``, those flipped or below :data:`COLLAPSED_SHARE` of ``rest_area``
+    (f,), faces of no rest area not judged (:func:`wrap_defects`)."""
+    judged = rest_area > 1e-12 * max(float(rest_area.max(initial=0.0)), 1e-300)  # degenerate on the source already
+    collapsed = np.linalg.norm(_face_normals(P, faces), axis=1) < COLLAPSED_SHARE * rest_area
+    return judged & (_flipped(P, faces, target) | collapsed)
+
+
+def _against_neighbours(normals: np.ndarray, faces_of: sp.csr_matrix) -> np.ndarray:
+    """(f,) cosine between each face's normal (f, 3) and the sum of the unit normals of the faces sharing a vertex
+    with it (``faces_of``: the (n, f) vertex-face incidence)."""
+    unit = normals / np.maximum(np.linalg.norm(normals, axis=1), 1e-300)[:, None]
+    around = faces_of.T @ (faces_of @ unit)
+    return np.einsum("ij,ij->i", unit, around) / np.maximum(np.linalg.norm(around, axis=1), 1e-300)
+
+
+def mend_defects(positions: np.ndarray, faces: np.ndarray, rest: np.ndarray, target: TriMesh, *,
+                 steps: int = MEND_STEPS, edges: np.ndarray | None = None, weights: np.ndarray | None = None,
+                 locator=None, stats: dict | None = None, progress: ProgressCallback | None = None,
+                 cancel: CancelFlag = None) -> np.ndarray:
+    """A wrap's flipped and collapsed faces smoothed out where they are, the rest of the mesh left as it is.
+
+    Each step moves the vertices of the flagged faces and their one-ring halfway towards the centroid of their
+    neighbours (weighted by the rest shape's cotangent ``weights``) and projects them back onto the target (onto a
+    face that faces like the vertex); the positions with the fewest flagged faces over the steps are returned, so
+    the count never rises. On FAUST 089 -> 090 (5 landmarks) the faces flipped against the true target's fell from
+    46 to 26, at the same mean error (``docs/matching.md``).
+
+    Parameters
+    ----------
+    positions : (n, 3) float ndarray
+        The wrapped vertices, on the target surface.
+    faces : (f, 3) int ndarray
+    rest : (n, 3) float ndarray
+        The source's vertices scaled to the target's area (collapse is judged against their face areas).
+    target : TriMesh
+    steps : int
+        Smoothing steps (:data:`MEND_STEPS`); 0 returns ``positions``.
+    edges : (e, 2) int ndarray, optional
+    weights : (e,) float ndarray, optional
+        Unique edges and positive weights of the rest shape; default its cotangent weights, negative ones clamped.
+    locator : callable, optional
+        ``locator(points, normals) -> (face, weights, distance)`` onto the target; default a
+        :class:`core.tetrahedralize.SurfaceLocator` of it.
+    stats : dict, optional
+        Filled with ``"defects_before_mend"`` and ``"defects"`` (flagged faces before and after).
+    progress, cancel
+        See :mod:`core.progress`.
+
+    Returns
+    -------
+    (n, 3) float ndarray
+    """
+    report = Reporter(progress, cancel)
+    P = np.array(positions, dtype=np.float64)
+    faces = np.asarray(faces, dtype=np.int64)
+    rest = np.asarray(rest, dtype=np.float64)
+    n = len(P)
+    if P.ndim != 2 or P.shape[1] != 3 or rest.shape != P.shape or faces.ndim != 2 or faces.shape[1] != 3 \
+            or (faces.size and (faces.min() < 0 or faces.max() >= n)):
+        raise VolFMapsError("mend_defects: positions and rest must be (n, 3) and faces (f, 3) vertex ids below n")
+    if int(steps) < 0:
+        raise VolFMapsError(f"mend_defects: steps must be >= 0, got {steps}")
+    if edges is None or weights is None:
+        edges, weights = _edge_weights(rest, faces)
+    locator = SurfaceLocator(target) if locator is None else locator
+    rest_area = np.linalg.norm(_face_normals(rest, faces), axis=1)
+    flagged = _defects(P, faces, target, rest_area)
+    before = int(flagged.sum())
+    # a face must not be turned over where it lies against its neighbours as it does on the source: where the
+    # target under its centroid faces the other way (a thin part, a crease) it is flagged though sound, and turning
+    # it would clear the flag. Only a face folded against its neighbours, unlike on the source, may turn.
+    faces_of = sp.csr_matrix((np.ones(faces.size), (faces.ravel(), np.repeat(np.arange(len(faces)), 3))),
+                             shape=(n, len(faces)))
+    normals_before = _face_normals(P, faces)
+    keeps_side = (_against_neighbours(normals_before, faces_of) > 0) | \
+        (_against_neighbours(_face_normals(rest, faces), faces_of) <= 0)
+    best, fewest = P, before
+    rows, cols = np.r_[edges[:, 0], edges[:, 1]], np.r_[edges[:, 1], edges[:, 0]]
+    W = sp.coo_matrix((np.r_[weights, weights], (rows, cols)), shape=(n, n)).tocsr()
+    ring = sp.coo_matrix((np.ones(len(rows)), (rows, cols)), shape=(n, n)).tocsr()
+    degree = np.maximum(np.asarray(W.sum(axis=1)).ravel(), 1e-300)
+    for step in range(int(steps)):
+        if not flagged.any():
+            break
+        report(step / steps, f"wrap: mending {int(flagged.sum())} flipped or collapsed faces ({step + 1}/{steps})")
+        moving = np.zeros(n, dtype=bool)
+        moving[faces[flagged].ravel()] = True
+        moving |= ring @ moving.astype(np.float64) > 0
+        ids = np.flatnonzero(moving)
+        P = P.copy()
+        P[ids] += 0.5 * ((W[ids] @ P) / degree[ids, None] - P[ids])
+        face, bary, _ = locator(P[ids], vertex_normals(P, faces)[ids])
+        P[ids] = np.einsum("mk,mkd->md", bary, target.vertices[target.faces[face]])
+        near = np.flatnonzero(np.asarray(faces_of[ids].sum(axis=0)).ravel() > 0)
+        flagged = flagged.copy()
+        turned = np.einsum("ij,ij->i", _face_normals(P, faces[near]), normals_before[near]) <= 0
+        flagged[near] = _defects(P, faces[near], target, rest_area[near]) | (keeps_side[near] & turned)
+        if flagged.sum() < fewest:
+            best, fewest = P, int(flagged.sum())
+    if stats is not None:
+        stats.update({"defects_before_mend": before, "defects": int(_defects(best, faces, target, rest_area).sum())})
+    report(1.0, "wrap: mended")
+    return best
+
+
 def wrap_defects(wrapped: TriMesh, target: TriMesh, rest: TriMesh | None = None) -> np.ndarray:
     """The faces of a wrapped mesh an artist should look at: flipped or collapsed.
 
@@ -364,15 +482,12 @@ def wrap_defects(wrapped: TriMesh, target: TriMesh, rest: TriMesh | None = None)
         side of the fold may be missed (``docs/matching.md``).
     """
     V, F = wrapped.vertices, wrapped.faces
-    flipped = _flipped(V, F, target)
     if rest is None:
-        return flipped
+        return _flipped(V, F, target)
     if rest.faces.shape != F.shape or not np.array_equal(rest.faces, F):
         raise VolFMapsError("wrap_defects: rest must be the surface that was wrapped (the same faces)")
-    rest_area = np.linalg.norm(_face_normals(rest.vertices, F), axis=1)
-    rest_area *= target.area / max(rest.area, 1e-300)
-    judged = rest_area > 1e-12 * max(float(rest_area.max(initial=0.0)), 1e-300)  # degenerate on the source already
-    return judged & (flipped | (np.linalg.norm(_face_normals(V, F), axis=1) < COLLAPSED_SHARE * rest_area))
+    rest_area = np.linalg.norm(_face_normals(rest.vertices, F), axis=1) * target.area / max(rest.area, 1e-300)
+    return _defects(V, F, target, rest_area)
 
 
 def wrap_quality(wrapped: TriMesh, target: TriMesh, reference_normals: np.ndarray | None = None) -> dict:

@@ -4,7 +4,7 @@ import numpy as np
 import pytest
 from conftest import data_file
 
-from core import MatchOptions, TriMesh, match, read_mesh, wrap, wrap_defects
+from core import MatchOptions, TriMesh, match, mend_defects, read_mesh, wrap, wrap_defects
 from core.errors import VolFMapsError
 from core.pointmap import farthest_point_sampling
 from core.shapes import box_surface, icosphere
@@ -45,8 +45,13 @@ def test_wrap_on_faust_removes_most_collapses_and_flips():
     r = match(src, tgt, MatchOptions(correspondence="landmarks", landmarks=np.column_stack([lm, lm]),
                                      transfer_volume=False))
     snapped = TriMesh(tgt.vertices[r.source_surface_map], src.faces)
-    wrapped = wrap(r)
+    how: dict = {}
+    wrapped = wrap(r, stats=how)
+    unmended = wrap(r, mend_steps=0)
     before, after = (wrap_quality(m, tgt, _normals(tgt)) for m in (snapped, wrapped))
+    # mending lowers the flags and does not buy that with faces flipped against the truth
+    assert how["defects"] < how["defects_before_mend"] == int(wrap_defects(unmended, tgt, src).sum())
+    assert after["flipped_faces"] <= wrap_quality(unmended, tgt, _normals(tgt))["flipped_faces"]
     assert r.diagnostics["initial_map_kept"] == "20"  # two poses: the registration guided by the landmarks is not
     # compared (registration_residual measured 0.69, above LANDMARK_REGISTRATION_RESIDUAL)
     assert r.diagnostics["one_to_one"]["iterations"] >= 1
@@ -55,6 +60,34 @@ def test_wrap_on_faust_removes_most_collapses_and_flips():
     assert after["flipped_faces"] <= 0.005  # issue 12's bar; 0.33% (0.41% until session 31, 1.01% in it)
     error = np.linalg.norm(wrapped.vertices - tgt.vertices, axis=1).mean()
     assert error < 0.0100
+
+
+def test_mend_defects_unfolds_a_vertex_pushed_over_its_neighbour():
+    """A sphere laid on itself at twice the size, one vertex pushed over a neighbour (two faces fold): mending brings
+    it back towards its place and leaves no defect, moving only the fold's vertices and their ring; with no step it
+    changes nothing, and it refuses positions that do not fit the faces."""
+    sphere = icosphere(3)
+    target = TriMesh(sphere.vertices * 2.0, sphere.faces)
+    P = target.vertices.copy()
+    neighbour = sphere.faces[np.flatnonzero((sphere.faces == 0).any(axis=1))[0]]
+    u = int(neighbour[neighbour != 0][0])
+    pushed = 2.0 * P[u] - P[0]
+    P[0] = 2.0 * pushed / np.linalg.norm(pushed)
+    folded = wrap_defects(TriMesh(P, sphere.faces), target, sphere)
+    assert folded.sum() >= 2
+    how: dict = {}
+    mended = mend_defects(P, sphere.faces, target.vertices, target, stats=how)
+    assert how == {"defects_before_mend": int(folded.sum()), "defects": 0}
+    assert not wrap_defects(TriMesh(mended, sphere.faces), target, sphere).any()
+    edge = np.linalg.norm(P[u] - target.vertices[0])
+    off = [np.linalg.norm(Q[0] - target.vertices[0]) for Q in (P, mended)]
+    assert off[1] < 0.6 * off[0]  # mending stops once nothing is folded: measured 0.24 from 0.48 (one edge)
+    assert np.allclose(np.linalg.norm(mended, axis=1), 2.0, atol=0.02)  # on the target (its flat faces)
+    far = np.linalg.norm(target.vertices - target.vertices[0], axis=1) > 6 * edge
+    assert np.array_equal(mended[far], P[far])
+    assert np.array_equal(mend_defects(P, sphere.faces, target.vertices, target, steps=0), P)
+    with pytest.raises(VolFMapsError, match="positions and rest"):
+        mend_defects(P[:-1], sphere.faces, target.vertices, target)
 
 
 def test_wrap_of_a_messy_surface_stays_finite():
@@ -127,7 +160,7 @@ def test_wrap_starts_from_the_map_without_a_placed_volume_and_on_a_tie():
                                               k_final=40))
     how: dict = {}
     wrapped = wrap(flat, stats=how)
-    assert how == {"steps_at_choice": 30, "start": "map"}
+    assert how == {"steps_at_choice": 30, "start": "map", "defects_before_mend": 0, "defects": 0}
     assert np.array_equal(wrapped.vertices, wrap(flat, start="map").vertices)
     with pytest.raises(VolFMapsError, match="placed volume"):
         wrap(flat, start="volume")
@@ -136,7 +169,8 @@ def test_wrap_starts_from_the_map_without_a_placed_volume_and_on_a_tie():
     placed = match(sphere, target, MatchOptions(correspondence="identity", n_eigen=60, k_final=40))
     how = {}
     wrapped = wrap(placed, stats=how)
-    assert how == {"steps_at_choice": 10, "defects_at_choice": {"map": 0}, "start": "map"}  # the volume not needed
+    assert how == {"steps_at_choice": 10, "defects_at_choice": {"map": 0}, "start": "map", "defects_before_mend": 0,
+                   "defects": 0}  # the volume not needed
     assert np.array_equal(wrapped.vertices, wrap(placed, start="map").vertices)
     through_volume = wrap(placed, start="volume")  # the tets' resolution: close, not exact
     assert 0.0 < np.linalg.norm(through_volume.vertices - target.vertices, axis=1).mean() < 0.05
@@ -147,20 +181,24 @@ def test_wrap_of_cat_onto_lion_starts_through_the_placed_volume():
     """Cat (7,207 vertices) -> lion (5,000), automatic: the map sends several cat vertices to one lion vertex, and
     from those snapped images 57% of the faces start collapsed or flipped; relaxed, 1,318 of 14,410 stay flagged.
     Carried through the placed volume (never inverted) the start folds 4-5% and the wrap flags 354-468 (four
-    fTetWild draws), and lies closer to the approximate truth (0.0329-0.0331 against 0.0342 x sqrt(area))."""
+    fTetWild draws), and lies closer to the approximate truth (0.0329-0.0331 against 0.0342 x sqrt(area)).
+    Mending (:func:`mend_defects`) then unfolds most of what is left: 440 -> 136 in one run (the map's start
+    1,318 -> 193), at the same error."""
     folder = data_file("surface/lion_cat/cat-00.off").parent
     cat, lion = read_mesh(folder / "cat-00.off"), read_mesh(folder / "lion-00.off")
     truth = np.loadtxt(folder / "lion2cat", dtype=np.int64).ravel()  # line i: the cat vertex of lion vertex i
     r = match(cat, lion)
-    from_map = wrap(r, start="map")
+    from_map = wrap(r, start="map", mend_steps=0)
+    unmended = wrap(r, mend_steps=0)
     how: dict = {}
     wrapped = wrap(r, stats=how)
     assert how["start"] == "volume"
-    flagged = [int(wrap_defects(w, lion, cat).sum()) for w in (from_map, wrapped)]
+    flagged = [int(wrap_defects(w, lion, cat).sum()) for w in (from_map, unmended, wrapped)]
     assert flagged[1] <= 0.5 * flagged[0], flagged  # measured 0.27-0.36 x
+    assert flagged[2] <= 0.5 * flagged[1], flagged  # measured 0.31 x
     errors = [np.linalg.norm(w.vertices[truth] - lion.vertices, axis=1).mean() / np.sqrt(lion.area)
-              for w in (from_map, wrapped)]
-    assert errors[1] <= 1.02 * errors[0], errors
+              for w in (from_map, unmended, wrapped)]
+    assert errors[1] <= 1.02 * errors[0] and errors[2] <= 1.02 * errors[1], errors
 
 
 def test_a_volume_that_carries_vertices_nowhere_leaves_the_map(monkeypatch):
@@ -175,7 +213,8 @@ def test_a_volume_that_carries_vertices_nowhere_leaves_the_map(monkeypatch):
     monkeypatch.setattr(wrapping, "wrap_defects", lambda wrapped, target, rest=None: np.ones(wrapped.n_faces, bool))
     how: dict = {}
     wrapped = wrap(placed, stats=how)
-    assert how == {"steps_at_choice": 10, "defects_at_choice": {"map": sphere.n_faces}, "start": "map"}
+    assert {k: how[k] for k in ("steps_at_choice", "defects_at_choice", "start")} == \
+        {"steps_at_choice": 10, "defects_at_choice": {"map": sphere.n_faces}, "start": "map"}
     assert np.isfinite(wrapped.vertices).all()
     with pytest.raises(VolFMapsError, match="no finite place"):
         wrap(placed, start="volume")

@@ -496,6 +496,8 @@ class VOLFMAPS_OT_retopologize(_PairOperator, bpy.types.Operator):
         context.scene.collection.objects.link(obj)  # identity matrix: positions are world space
         obj[PREFIX + "wrap_start"] = how["start"]  # "map" or "volume": what the relaxation started from
         started = "the matched vertices" if how["start"] == "map" else "the placed volume"
+        mended = how["defects_before_mend"] - int(defects.sum())
+        started += f", {mended} triangles unfolded" if mended > 0 else ""
         if defects.any():
             self.report({"WARNING"}, f"created {obj.name} (from {started}): {int(defects.sum())} of {len(defects)} "
                                      f"triangles flipped or collapsed; their vertices are marked in "
