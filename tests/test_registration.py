@@ -189,8 +189,9 @@ def _volume_error(rest, result) -> float:
 
 def test_the_registered_candidate_matches_a_bent_square_bar_no_intrinsic_candidate_gets():
     """The 16 x 4 x 4 bar twisted by 1 rad and bent by 60 degrees (same tets, the truth the identity): every intrinsic
-    candidate and their symmetric twins stay 0.17 x cbrt(volume) off (session 26); the registered one is kept by the
-    rule and lands within 0.05 (docs/matching.md)."""
+    candidate and their symmetric twins stay above the issue's 0.05 x cbrt(volume) (0.17 in session 26; 0.098 on an
+    AMD EPYC with AVX-512, where round-off takes this symmetric bar's candidates elsewhere); the registered one is
+    kept by the rule and lands within 0.05 (docs/matching.md)."""
     rest, bent = (_unit(m) for m in twisted_bar((16, 4, 4), twist=1.0, bend=np.pi / 3))
     cache: dict = {}
     default = match(rest, bent, cache=cache)
@@ -198,7 +199,7 @@ def test_the_registered_candidate_matches_a_bent_square_bar_no_intrinsic_candida
     assert default.diagnostics["flipped_tets"] == 0
     without = match(rest, bent, MatchOptions(registered_start=False), cache=cache)
     assert "registered" not in without.diagnostics["initial_map_selection"]
-    assert _volume_error(rest, default) < 0.05 < 0.1 < _volume_error(rest, without)
+    assert _volume_error(rest, default) < 0.05 < _volume_error(rest, without)
 
 
 def test_a_quarter_twisted_square_bar_keeps_the_map_a_smooth_deformation_explains_best():

@@ -5,6 +5,8 @@ symmetric copies apart; the twin of a candidate that lies nearest to where the s
 with the rest (``MatchOptions.symmetric_starts``, docs/matching.md).
 """
 
+from dataclasses import replace
+
 import numpy as np
 import pytest
 
@@ -52,12 +54,14 @@ def test_shapes_without_a_rotation_symmetry_have_none():
 
 
 def test_the_symmetric_twin_matches_a_twisted_square_bar_exactly():
-    """16 x 4 x 4 cells twisted by 1 rad (same tets, truth the identity): the volume start's twin under a half turn
-    is the truth, with the truth's score, as good as or better than every other candidate. Without the twins the
-    kept map is the spatial start, partly untwisted (0.128 x cbrt(volume)), on Python 3.13 + NumPy 2; on 3.11 +
-    NumPy 1 the 30 x 30 start happens to reach the truth as well (docs/matching.md)."""
+    """16 x 4 x 4 cells twisted by 1 rad (same tets, truth the identity). Exactly: a candidate that is a symmetric
+    copy of the truth gets the truth as its twin's start (the copy nearest to where the shapes lie). End to end the
+    default match reaches the truth and keeps the best-scored candidate. Which candidate gets there is decided by
+    round-off on this symmetric bar: on one machine the volume start's twin under a half turn (the truth's score),
+    on an AMD EPYC with AVX-512 the registered candidate, the twin ending at 4 x the truth's score; without twins or
+    registration the kept map is the spatial start, partly untwisted (0.128 x cbrt(volume); docs/matching.md)."""
     from core.experiments import _unit
-    from core.pipeline import selection_score
+    from core.pipeline import _symmetric_twins
 
     rest, bent = (_unit(m) for m in twisted_bar((16, 4, 4), twist=1.0))
 
@@ -67,14 +71,25 @@ def test_the_symmetric_twin_matches_a_twisted_square_bar_exactly():
     cache: dict = {}
     default = match(rest, bent, cache=cache)
     selection = default.diagnostics["initial_map_selection"]
-    twin = [k for k in selection if k.startswith("20 volume x symmetry")]
-    assert len(twin) == 1
-    truth = selection_score(match(rest, bent, MatchOptions(correspondence="identity"), cache=cache))
-    assert selection[twin[0]]["score"] == pytest.approx(truth, rel=0.01)
-    assert selection[twin[0]]["score"] <= 1.0001 * min(v["score"] for v in selection.values())
+    assert any(" x symmetry " in k for k in selection)
     kept = default.diagnostics["initial_map_kept"]
     assert selection[kept]["score"] == pytest.approx(min(v["score"] for v in selection.values()), rel=1e-9)
     assert error(default) < 0.01
     assert default.diagnostics["flipped_tets"] == 0
+
+    surface = default.source_surface
+    symmetries = rigid_symmetries(surface.vertices, _mean_edge(surface))
+    assert len(symmetries) == 7  # the square section's quarter turns and the half turns across the bar
+    truth = np.arange(surface.n_vertices)  # the same tets: each boundary vertex is its own partner
+    starts: list = []
+
+    def once(options, label, start):
+        starts.append(start)
+
+    for i, symmetry in enumerate(symmetries):
+        twins = _symmetric_twins([(MatchOptions(), replace(default, surface_map=symmetry[truth]))], once)
+        assert len(twins) == 1 and twins[0][0].k_init == 20, i
+        assert np.array_equal(starts.pop(), truth), i
+    assert _symmetric_twins([(MatchOptions(), replace(default, surface_map=truth))], once) == []  # nearest already
     without = match(rest, bent, MatchOptions(symmetric_starts=False), cache=cache)
     assert not any("x symmetry" in k for k in without.diagnostics["initial_map_selection"])
