@@ -62,20 +62,20 @@ def _face_normals(vertices: np.ndarray, faces: np.ndarray) -> np.ndarray:
     return np.cross(vertices[faces[:, 1]] - vertices[faces[:, 0]], vertices[faces[:, 2]] - vertices[faces[:, 0]])
 
 
-def _target_normals_under(vertices: np.ndarray, faces: np.ndarray, target: TriMesh) -> np.ndarray:
-    """(f, 3) unnormalised normals of the target faces closest to each face's centroid."""
-    from .tetrahedralize import locate_on_surface
-
-    face, _, _ = locate_on_surface(vertices[faces].mean(axis=1), target)
+def _target_normals_under(vertices: np.ndarray, faces: np.ndarray, target: TriMesh, locator=None) -> np.ndarray:
+    """(f, 3) unnormalised normals of the target faces closest to each face's centroid (``locator``: a
+    :class:`SurfaceLocator` of the target, to reuse)."""
+    face, _, _ = (locator or SurfaceLocator(target))(vertices[faces].mean(axis=1))
     return _face_normals(target.vertices, target.faces[face])
 
 
-def _flipped(vertices: np.ndarray, faces: np.ndarray, target: TriMesh) -> np.ndarray:
+def _flipped(vertices: np.ndarray, faces: np.ndarray, target: TriMesh, locator=None) -> np.ndarray:
     """(f,) bool: faces whose normal opposes the target's normal under their centroid."""
-    return np.einsum("ij,ij->i", _face_normals(vertices, faces), _target_normals_under(vertices, faces, target)) <= 0
+    under = _target_normals_under(vertices, faces, target, locator)
+    return np.einsum("ij,ij->i", _face_normals(vertices, faces), under) <= 0
 
 
-def _bad_faces(positions: np.ndarray, faces: np.ndarray, target: TriMesh) -> np.ndarray:
+def _bad_faces(positions: np.ndarray, faces: np.ndarray, target: TriMesh, locator=None) -> np.ndarray:
     """(f,) bool: faces flipped (:func:`_flipped`) or collapsed (area below 1% of the mean face's).
 
     The relaxation's trust in its start; :func:`wrap_defects` (for the user) judges collapse against each face's
@@ -83,7 +83,7 @@ def _bad_faces(positions: np.ndarray, faces: np.ndarray, target: TriMesh) -> np.
     with.
     """
     area = np.linalg.norm(_face_normals(positions, faces), axis=1)
-    return (area <= 0.01 * max(float(area.mean()), 1e-300)) | _flipped(positions, faces, target)
+    return (area <= 0.01 * max(float(area.mean()), 1e-300)) | _flipped(positions, faces, target, locator)
 
 
 def _rotations(covariance: np.ndarray) -> np.ndarray:
@@ -299,7 +299,7 @@ class _Relaxation:
         mass = np.maximum(mass, 1e-6 * max(float(mass.mean()), 1e-300))  # a vertex of degenerate faces only
         # trust the start where it is sound; around collapsed or flipped faces let the shape decide
         trusted = np.ones(n)
-        trusted[faces[_bad_faces(start, faces, target)].ravel()] = 0.0
+        trusted[faces[_bad_faces(start, faces, target, locator)].ravel()] = 0.0
         self.pull_w = float(pull) * float(w.sum()) / max(float(mass.sum()), 1e-300) * mass * (0.02 + trusted)
         self.solver = spla.splu((L + sp.diags(self.pull_w + 1e-12 * float(w.mean()))).tocsc())
         self.edges, self.w, self.faces = edges, w, faces
@@ -353,12 +353,15 @@ def _onto(P: np.ndarray, faces: np.ndarray, locator, target: TriMesh) -> np.ndar
     return np.einsum("mk,mkd->md", weights, target.vertices[target.faces[face]])
 
 
-def _defects(P: np.ndarray, faces: np.ndarray, target: TriMesh, rest_area: np.ndarray) -> np.ndarray:
+def _defects(P: np.ndarray, faces: np.ndarray, target: TriMesh, rest_area: np.ndarray, locator=None,
+             largest: float | None = None) -> np.ndarray:
     """(f,) bool: of ``faces`` (f, 3) on ``P``, those flipped or below :data:`COLLAPSED_SHARE` of ``rest_area``
-    (f,), faces of no rest area not judged (:func:`wrap_defects`)."""
-    judged = rest_area > 1e-12 * max(float(rest_area.max(initial=0.0)), 1e-300)  # degenerate on the source already
+    (f,), faces of no rest area (below 1e-12 of ``largest``, default the largest given) not judged
+    (:func:`wrap_defects`)."""
+    largest = float(rest_area.max(initial=0.0)) if largest is None else largest
+    judged = rest_area > 1e-12 * max(largest, 1e-300)  # degenerate on the source already
     collapsed = np.linalg.norm(_face_normals(P, faces), axis=1) < COLLAPSED_SHARE * rest_area
-    return judged & (_flipped(P, faces, target) | collapsed)
+    return judged & (_flipped(P, faces, target, locator) | collapsed)
 
 
 def _against_neighbours(normals: np.ndarray, faces_of: sp.csr_matrix) -> np.ndarray:
@@ -420,7 +423,8 @@ def mend_defects(positions: np.ndarray, faces: np.ndarray, rest: np.ndarray, tar
         edges, weights = _edge_weights(rest, faces)
     locator = SurfaceLocator(target) if locator is None else locator
     rest_area = np.linalg.norm(_face_normals(rest, faces), axis=1)
-    flagged = _defects(P, faces, target, rest_area)
+    largest = float(rest_area.max(initial=0.0))
+    flagged = _defects(P, faces, target, rest_area, locator)
     before = int(flagged.sum())
     # a face must not be turned over where it lies against its neighbours as it does on the source: where the
     # target under its centroid faces the other way (a thin part, a crease) it is flagged though sound, and turning
@@ -450,11 +454,13 @@ def mend_defects(positions: np.ndarray, faces: np.ndarray, rest: np.ndarray, tar
         near = np.flatnonzero(np.asarray(faces_of[ids].sum(axis=0)).ravel() > 0)
         flagged = flagged.copy()
         turned = np.einsum("ij,ij->i", _face_normals(P, faces[near]), normals_before[near]) <= 0
-        flagged[near] = _defects(P, faces[near], target, rest_area[near]) | (keeps_side[near] & turned)
+        flagged[near] = _defects(P, faces[near], target, rest_area[near], locator, largest) | \
+            (keeps_side[near] & turned)
         if flagged.sum() < fewest:
             best, fewest = P, int(flagged.sum())
     if stats is not None:
-        stats.update({"defects_before_mend": before, "defects": int(_defects(best, faces, target, rest_area).sum())})
+        stats.update({"defects_before_mend": before,
+                      "defects": int(_defects(best, faces, target, rest_area, locator).sum())})
     report(1.0, "wrap: mended")
     return best
 
