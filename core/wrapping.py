@@ -8,6 +8,7 @@ mesh with an as-rigid-as-possible energy (Sorkine and Alexa 2007) against the so
 target's area, with a soft pull towards the images, projecting every vertex back onto the target surface after each
 step (onto the closest face that faces the same way as the vertex, so thin parts such as fingers do not swap sides):
 the result follows the target smoothly, keeps the source's proportions locally and lies on the target surface.
+The faces still flipped or collapsed after the relaxation are then smoothed out in place (:func:`mend_defects`).
 """
 
 from __future__ import annotations
@@ -40,7 +41,7 @@ COLLAPSED_SHARE = 0.01
 
 #: Steps of :func:`mend_defects` after the relaxation (each: the vertices of flagged faces and their neighbours
 #: moved halfway to their neighbours' cotangent-weighted centroid, then back onto the target). Measured on the
-#: shared pairs (``docs/matching.md``): 20 steps leave 8-20% more flagged faces than 40, 80 at most 11% fewer.
+#: shared pairs (``docs/matching.md``): 20 steps leave 14-31% more flagged faces than 40, 80 steps 0-13% fewer.
 MEND_STEPS = 40
 
 
