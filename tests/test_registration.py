@@ -9,6 +9,7 @@ from conftest import DATA, data_file
 from core import MatchOptions, TriMesh, eigen_basis, match
 from core.errors import VolFMapsError
 from core.experiments import _unit
+from core.mesh import mean_edge_length
 from core.registration import deformation_residual, register_smooth
 from core.shapes import box_tet_mesh, icosphere, twisted_bar
 
@@ -204,11 +205,13 @@ def test_the_registered_candidate_matches_a_bent_square_bar_no_intrinsic_candida
 
 def test_a_quarter_twisted_square_bar_keeps_the_map_a_smooth_deformation_explains_best():
     """Twisted by a quarter turn, the square bar lies on itself: the registration fits it closely with the twist
-    undone, and, the registration being exact, the candidate with the lowest deformation residual is kept. On
-    Python 3.13 + NumPy 2 since session 31 (the target's basis at the source's size) that is the slid registration,
-    0.21 x cbrt(volume) off (a known limitation); on 3.11 + NumPy 1 a symmetric twin of a spectral candidate is
-    exact and explained better (0.0). Until session 31 the twin was found on both, by luck: with the target 2%
-    larger the old pipeline kept the slid registration too (docs/matching.md)."""
+    undone, and, the registration being exact, the candidate with the lowest deformation residual is kept. Which one
+    that is, is decided by round-off between the bar's symmetric copies: the slid registration, 0.21 x cbrt(volume)
+    off, on Python 3.13 + NumPy 2 from session 31 on (a known limitation); a twin exact (0.0) on 3.11 + NumPy 1 there;
+    on an AMD EPYC with AVX-512 the exact map on 3.13 and a quarter-turned copy of it (0.42 off, exact up to the
+    bar's symmetry) on 3.11. So the map is judged up to the bar's rigid symmetries (docs/matching.md)."""
+    from core.symmetry import rigid_symmetries
+
     rest, twisted = (_unit(m) for m in twisted_bar((16, 4, 4), twist=np.pi / 2))
     result = match(rest, twisted)
     selection = result.diagnostics["initial_map_selection"]
@@ -216,7 +219,11 @@ def test_a_quarter_twisted_square_bar_keeps_the_map_a_smooth_deformation_explain
     residuals = {k: v["deformation_residual"] for k, v in selection.items()
                  if v.get("deformation_residual") is not None}
     assert "registered" in residuals and selection[kept]["deformation_residual"] == min(residuals.values())
-    assert _volume_error(rest, result) < 0.25
+    symmetries = rigid_symmetries(rest.vertices, mean_edge_length(result.source_surface))
+    assert len(symmetries) == 7
+    up_to_symmetry = min(float(np.linalg.norm(rest.vertices[S[result.volume_map]] - rest.vertices, axis=1).mean())
+                         for S in [np.arange(rest.n_vertices), *symmetries])
+    assert up_to_symmetry < 0.25
     assert result.diagnostics["flipped_tets"] == 0
 
 
