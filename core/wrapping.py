@@ -63,20 +63,23 @@ def _face_normals(vertices: np.ndarray, faces: np.ndarray) -> np.ndarray:
     return np.cross(vertices[faces[:, 1]] - vertices[faces[:, 0]], vertices[faces[:, 2]] - vertices[faces[:, 0]])
 
 
-def _target_normals_under(vertices: np.ndarray, faces: np.ndarray, target: TriMesh, locator=None) -> np.ndarray:
+def _target_normals_under(vertices: np.ndarray, faces: np.ndarray, target: TriMesh,
+                          locator: SurfaceLocator | None = None) -> np.ndarray:
     """(f, 3) unnormalised normals of the target faces closest to each face's centroid (``locator``: a
     :class:`SurfaceLocator` of the target, to reuse)."""
     face, _, _ = (locator or SurfaceLocator(target))(vertices[faces].mean(axis=1))
     return _face_normals(target.vertices, target.faces[face])
 
 
-def _flipped(vertices: np.ndarray, faces: np.ndarray, target: TriMesh, locator=None) -> np.ndarray:
+def _flipped(vertices: np.ndarray, faces: np.ndarray, target: TriMesh,
+             locator: SurfaceLocator | None = None) -> np.ndarray:
     """(f,) bool: faces whose normal opposes the target's normal under their centroid."""
     under = _target_normals_under(vertices, faces, target, locator)
     return np.einsum("ij,ij->i", _face_normals(vertices, faces), under) <= 0
 
 
-def _bad_faces(positions: np.ndarray, faces: np.ndarray, target: TriMesh, locator=None) -> np.ndarray:
+def _bad_faces(positions: np.ndarray, faces: np.ndarray, target: TriMesh,
+               locator: SurfaceLocator | None = None) -> np.ndarray:
     """(f,) bool: faces flipped (:func:`_flipped`) or collapsed (area below 1% of the mean face's).
 
     The relaxation's trust in its start; :func:`wrap_defects` (for the user) judges collapse against each face's
@@ -354,8 +357,8 @@ def _onto(P: np.ndarray, faces: np.ndarray, locator, target: TriMesh) -> np.ndar
     return np.einsum("mk,mkd->md", weights, target.vertices[target.faces[face]])
 
 
-def _defects(P: np.ndarray, faces: np.ndarray, target: TriMesh, rest_area: np.ndarray, locator=None,
-             largest: float | None = None) -> np.ndarray:
+def _defects(P: np.ndarray, faces: np.ndarray, target: TriMesh, rest_area: np.ndarray,
+             locator: SurfaceLocator | None = None, largest: float | None = None) -> np.ndarray:
     """(f,) bool: of ``faces`` (f, 3) on ``P``, those flipped or below :data:`COLLAPSED_SHARE` of ``rest_area``
     (f,), faces of no rest area (below 1e-12 of ``largest``, default the largest given) not judged
     (:func:`wrap_defects`)."""
@@ -375,7 +378,8 @@ def _against_neighbours(normals: np.ndarray, faces_of: sp.csr_matrix) -> np.ndar
 
 def mend_defects(positions: np.ndarray, faces: np.ndarray, rest: np.ndarray, target: TriMesh, *,
                  steps: int = MEND_STEPS, edges: np.ndarray | None = None, weights: np.ndarray | None = None,
-                 locator=None, stats: dict | None = None, progress: ProgressCallback | None = None,
+                 locator: SurfaceLocator | None = None, stats: dict | None = None,
+                 progress: ProgressCallback | None = None,
                  cancel: CancelFlag = None) -> np.ndarray:
     """A wrap's flipped and collapsed faces smoothed out where they are, the rest of the mesh left as it is.
 
@@ -398,9 +402,8 @@ def mend_defects(positions: np.ndarray, faces: np.ndarray, rest: np.ndarray, tar
     edges : (e, 2) int ndarray, optional
     weights : (e,) float ndarray, optional
         Unique edges and positive weights of the rest shape; default its cotangent weights, negative ones clamped.
-    locator : callable, optional
-        ``locator(points, normals) -> (face, weights, distance)`` onto the target; default a
-        :class:`core.tetrahedralize.SurfaceLocator` of it.
+    locator : SurfaceLocator, optional
+        The target's (:class:`core.tetrahedralize.SurfaceLocator`), to reuse; default a new one.
     stats : dict, optional
         Filled with ``"defects_before_mend"`` and ``"defects"`` (flagged faces before and after).
     progress, cancel
