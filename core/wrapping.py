@@ -386,8 +386,8 @@ def mend_defects(positions: np.ndarray, faces: np.ndarray, rest: np.ndarray, tar
     Each step moves the vertices of the flagged faces and their one-ring halfway towards the centroid of their
     neighbours (weighted by the rest shape's cotangent ``weights``) and projects them back onto the target (onto a
     face that faces like the vertex); the positions with the fewest flagged faces over the steps are returned, so
-    the count never rises. On FAUST 089 -> 090 (5 landmarks) the faces flipped against the true target's fell from
-    46 to 26, at the same mean error (``docs/matching.md``).
+    the count never rises. On FAUST 089 -> 090 the faces flipped against the true target's fell from 47 to 24
+    (automatic) and from 43 to 40 (5 landmarks), at the same mean error (``docs/matching.md``).
 
     Parameters
     ----------
