@@ -138,8 +138,10 @@ class MatchOptions:
         (default True; False in :meth:`paper`). On FAUST, FAUST_r, TOSCA dog, TOSCA horse and cat -> lion this
         picks the most accurate candidate or one within 0.0003 of it (measured with the orientation term 0.01;
         cat -> lion: 0.197 with 20 and 40 only -> 0.0505; ``docs/matching.md``). The candidates are ranked after a
-        ZoomOut on :data:`DRAFT_SAMPLES` target samples and only the kept one is refined by the full ZoomOut again:
-        on the 17 pairs measured the same candidate or one within 0.0007 of it, and FAUST 3 s faster.
+        ZoomOut on :data:`DRAFT_SAMPLES` target samples, and the kept draft's map takes one more ZoomOut step on all
+        vertices: on the 17 pairs measured the same candidate or one within 0.0007 of it, FAUST 3 s faster; the step
+        instead of a full ZoomOut from the kept initial map: 2 searches of all vertices instead of 22, the shared
+        pairs within 2% (FAUST 0.0063 -> 0.0059, the TOSCA horse 0.0167 -> 0.0170).
     spatial_start : bool
         With ``multi_start``: one more candidate, a :data:`SPATIAL_START_SIZE` x :data:`SPATIAL_START_SIZE` map
         from where the shapes lie (``initial_map="spatial"``), ranked with the others by the same rule (default
@@ -983,8 +985,9 @@ REGISTRATION_SCORE_TIE = 1.15
 SYMMETRIC_START_SIZE = 20
 
 #: With several candidates (:attr:`MatchOptions.multi_start`), each is ranked after a ZoomOut on this many
-#: farthest-point samples of the target (``zoomout="fast"``), and only the kept one is refined by the full ZoomOut
-#: again from its initial map; 0 ranks full maps.
+#: farthest-point samples of the target (``zoomout="fast"``), and only the kept one's map is finished on all vertices,
+#: by one ZoomOut step at its final size (session 38: as accurate as a full ZoomOut from its initial map on the shared
+#: pairs, for 2 searches of all vertices instead of 22); 0 ranks full maps.
 DRAFT_SAMPLES = 1500
 #: Targets whose ZoomOut runs on at most this many times :data:`DRAFT_SAMPLES` vertices are ranked on full maps: their
 #: drafts cost nearly a full ZoomOut, and the kept one's would be paid twice (FAUST's tet pair, 2,204 boundary
@@ -1062,10 +1065,11 @@ def _estimate(source, target, options: MatchOptions, automatic_size: bool, repor
     options : MatchOptions
         The options of the kept estimate.
     """
-    def once(opts: MatchOptions, message: str = "", start_map: np.ndarray | None = None) -> MatchResult:
+    def once(opts: MatchOptions, message: str = "", start_map: np.ndarray | None = None,
+             polish: MatchResult | None = None) -> MatchResult:
         sub = report if not message else Reporter(
             None if report.progress is None else lambda f, m: report(f, f"{message}{m}"), report.cancel)
-        return _match_once(source, target, opts, sub, None, cache, start_map)
+        return _match_once(source, target, opts, sub, None, cache, start_map, polish)
 
     automatic = options.correspondence == "auto"
     sizes = [options.k_init]
@@ -1086,7 +1090,6 @@ def _estimate(source, target, options: MatchOptions, automatic_size: bool, repor
     draft = bool(DRAFT_SAMPLES) and sum(o.initial_map != "registered" for o in starts) > 1 \
         and options.zoomout == "full" \
         and zoomed.n_vertices > DRAFT_MIN_SHARE * DRAFT_SAMPLES
-    started_from: list[tuple[MatchResult, np.ndarray]] = []  # (result, the start map it was refined from)
 
     def drafted(opts: MatchOptions) -> bool:  # the registration's maps have no ZoomOut to draft
         return draft and opts.initial_map != "registered"
@@ -1094,10 +1097,7 @@ def _estimate(source, target, options: MatchOptions, automatic_size: bool, repor
     def ranked(opts: MatchOptions, message: str = "", start_map: np.ndarray | None = None) -> MatchResult:
         if drafted(opts):
             opts = replace(opts, zoomout="fast", fast_samples=DRAFT_SAMPLES)
-        r = once(opts, message, start_map)
-        if start_map is not None:
-            started_from.append((r, start_map))
-        return r
+        return once(opts, message, start_map)
 
     candidates = [(o, ranked(o, f"initial map {_start_name(o)}: ")) for o in starts]
     names = [_start_name(o) for o in starts]
@@ -1118,11 +1118,13 @@ def _estimate(source, target, options: MatchOptions, automatic_size: bool, repor
                                 lambda i: share(candidates[i][1]) > MIRRORED_SHARE, scores,
                                 LANDMARK_REGISTRATION_RESIDUAL if options.correspondence == "landmarks" else np.inf)
     options, first = candidates[best]
-    if drafted(options):  # ranked on a draft: refined fully from the same initial map
+    if drafted(options):  # ranked on a draft: its map finished at full resolution
         draft_result = first
-        first = once(options, f"kept map {names[best]}: ",
-                     next((start for r, start in started_from if r is draft_result), None))
-        first.diagnostics["draft_ranking"] = {"samples": DRAFT_SAMPLES,
+        sizes = draft_result.diagnostics["sizes"]
+        polished = sizes["k_init"] < sizes["k_final"]  # a map fitted at the final size had no ZoomOut to draft
+        if polished:
+            first = once(options, f"kept map {names[best]}: ", polish=draft_result)
+        first.diagnostics["draft_ranking"] = {"samples": DRAFT_SAMPLES, "polished": polished,
                                               "seconds": draft_result.diagnostics["total_seconds"]}
     if len(candidates) > 1:
         first.diagnostics["initial_map_selection"] = {
@@ -1331,9 +1333,12 @@ def _match_once(
     cancel: CancelFlag,
     cache: dict | None,
     start_map: np.ndarray | None = None,
+    polish: MatchResult | None = None,
 ) -> MatchResult:
     """One estimate of the correspondence, without the placed volume (:func:`_place_stage` adds it); with
-    ``start_map`` (for each target surface vertex a source one) the initial map is fitted to it at ``k_init``."""
+    ``start_map`` (for each target surface vertex a source one) the initial map is fitted to it at ``k_init``.
+    With ``polish`` (a draft of the same options, :data:`DRAFT_SAMPLES`) its final map takes one full-resolution
+    ZoomOut step at its own size instead of a ZoomOut from an initial map; the result keeps the draft's ``C_init``."""
     report = Reporter(progress, cancel)
     hits: list = []
     timings: dict[str, float] = {}
@@ -1439,7 +1444,10 @@ def _match_once(
         start_map = registered.surface_map
     k0 = k_final if options.correspondence == "identity" or from_volume or registered is not None \
         else options.k_init
-    if start_map is not None:
+    if polish is not None:
+        C0 = polish.C
+        k0 = k_final = C0.shape[0]
+    elif start_map is not None:
         C0 = _fit_surface_map(start_map, bases, surfaces, on_surface, k0)
     elif options.correspondence == "identity" and identity_on is domains:
         C0 = pointmap_to_fmap(np.arange(domains[1].n_vertices), bases[0].functions[:, :k0],
@@ -1483,7 +1491,10 @@ def _match_once(
     # 4. ZoomOut; landmarks constrain every search through their wave-kernel maps
     feats = _landmark_features(lbos, embeddings, landmarks, options.landmark_weight)
     full_map = None  # the map of all vertices ZoomOut computes last: reused as volume_map
-    if options.zoomout == "none" or k_final <= k0:
+    if polish is not None:  # one step at the draft's size: a point map of all vertices and the map fitted to it
+        C, full_map = zoomout(C0, bases[0], bases[1], k_final, options.zoomout_step,
+                              progress=report.sub(0.75, 0.9), features1=feats[0], features2=feats[1])
+    elif options.zoomout == "none" or k_final <= k0:
         C = C0
         k_final = k0
     elif options.zoomout == "full":
@@ -1542,7 +1553,7 @@ def _match_once(
             "target_tets": None if tets[1] is None else tets[1].n_tets,
             "source_surface_vertices": surfaces[0].n_vertices,
             "target_surface_vertices": surfaces[1].n_vertices,
-            "k_init": k0,
+            "k_init": k0 if polish is None else polish.diagnostics["sizes"]["k_init"],
             "k_final": k_final,
             "n_eigen": n_eigen,
         },
@@ -1566,7 +1577,7 @@ def _match_once(
         source_surface_map=source_surface_map,
         volume_map=volume_map,
         C=C,
-        C_init=C0,
+        C_init=C0 if polish is None else polish.C_init,
         source_tets=tets[0],
         target_tets=tets[1],
         source_surface=surfaces[0],

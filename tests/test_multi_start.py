@@ -233,10 +233,11 @@ def test_a_tet_pair_in_other_units_gets_the_same_volume_map():
     assert (other_units.volume_map == as_is.volume_map).mean() > 0.99
 
 
-def test_candidates_are_ranked_on_drafts_and_the_kept_one_is_refined_fully(source, monkeypatch):
-    """Each candidate is ranked after a ZoomOut on DRAFT_SAMPLES target samples; the kept one is refined again by the
-    full ZoomOut from its initial map. On a creature with legs 1.3 x longer the same candidate is kept as when every
-    candidate is refined fully (15), and the map is the same vertex for vertex (docs/matching.md, session 32)."""
+def test_candidates_are_ranked_on_drafts_and_the_kept_one_is_polished_at_full_resolution(source, monkeypatch):
+    """Each candidate is ranked after a ZoomOut on DRAFT_SAMPLES target samples; the kept draft's map then takes one
+    ZoomOut step on all vertices at the final size. On a creature with legs 1.3 x longer the same candidate is kept as
+    when every candidate is refined fully (15), from the same initial map, and the map is as accurate
+    (docs/matching.md, sessions 32 and 38)."""
     import core.pipeline
 
     target, truth = _target(source, limb_length=1.3)
@@ -245,7 +246,11 @@ def test_candidates_are_ranked_on_drafts_and_the_kept_one_is_refined_fully(sourc
     monkeypatch.setattr(core.pipeline, "DRAFT_SAMPLES", 0)
     full = match(source[0], target, MatchOptions(transfer_volume=False), cache=cache)
     assert drafted.diagnostics["draft_ranking"]["samples"] == 1500
+    assert drafted.diagnostics["draft_ranking"]["polished"] is True
     assert drafted.diagnostics["options"]["zoomout"] == "full" and "draft_ranking" not in full.diagnostics
     assert drafted.diagnostics["initial_map_kept"] == full.diagnostics["initial_map_kept"] == "15"
-    np.testing.assert_array_equal(drafted.surface_map, full.surface_map)
-    assert _error(drafted, source, truth) < 0.025  # 0.0209
+    assert drafted.diagnostics["sizes"]["k_init"] == 15 and drafted.C.shape == full.C.shape
+    np.testing.assert_allclose(drafted.C_init, full.C_init, atol=1e-10)
+    assert not np.array_equal(drafted.surface_map, full.surface_map)  # polished, not refined again from C_init
+    assert _error(drafted, source, truth) < 1.1 * _error(full, source, truth)  # 0.0208 against 0.0209
+    assert _error(drafted, source, truth) < 0.025
