@@ -200,6 +200,13 @@ class MatchOptions:
         isometric one).
     transfer_volume : bool
         Also place the source tet mesh in the target.
+    defer_target_volume : bool
+        Two surfaces with ``transfer_volume``: tetrahedralise only the source beside the correspondence, and the
+        target when :attr:`MatchResult.volume_map` or :attr:`MatchResult.target_tets` is first read (default
+        True). The placement needs only the source's tets and the target's surface, and fTetWild on the target
+        (about 5.5 CPU-s at FAUST size) took the cores the correspondence needed: the default FAUST match
+        27% faster (``docs/matching.md``, session 38). False meshes the target beside the correspondence too,
+        so the volume map is ready on return.
     placement : {"auto", "boundary", "alg1"}
         How the volume is placed. ``"boundary"``: the source tets' boundary laid on the target surface
         through the surface map, harmonic interior, then untangled (:func:`core.placement.place_volume`).
@@ -310,6 +317,7 @@ class MatchOptions:
     registered_start: bool = True
     initial_map: str = "descriptors"
     transfer_volume: bool = True
+    defer_target_volume: bool = True
     placement: str = "auto"
     untangle: bool = True
     retry_mirrored: bool = True
@@ -386,7 +394,7 @@ class MatchOptions:
             raise VolFMapsError(f"options.working_vertices must be None or an integer >= 100, got {wv!r}")
         for name in ("transfer_volume", "untangle", "retry_mirrored", "multi_start", "spatial_start",
                      "volume_start", "symmetric_starts", "registered_start", "child_processes", "full_coverage",
-                     "fit_map_size"):
+                     "fit_map_size", "defer_target_volume"):
             if not isinstance(getattr(self, name), (bool, np.bool_)):
                 raise VolFMapsError(f"options.{name} must be True or False, got {getattr(self, name)!r}")
         lw = self.landmark_weight
@@ -427,6 +435,35 @@ class MatchOptions:
         return replace(self, landmarks=lm, **resolved)
 
 
+class _PendingTargetVolume:
+    """The target's tets and the volume map of a match that deferred them (:attr:`MatchOptions.defer_target_volume`):
+    made when :attr:`MatchResult.volume_map` or :attr:`MatchResult.target_tets` is first read."""
+
+    def __init__(self, target: TriMesh, options: MatchOptions, cache) -> None:
+        self.target, self.options, self.cache = target, options, cache
+
+    def __getstate__(self) -> dict:  # a pickled result keeps what it needs, not the caller's cache
+        return {**self.__dict__, "cache": None}
+
+    def complete(self, result: MatchResult) -> None:
+        hits: list = []
+        start = time.perf_counter()
+        tets, _ = _tetrahedralize_shape(self.target, self.options, Reporter(None, None), self.cache, hits,
+                                        ftetwild_threads(1))
+        seconds = time.perf_counter() - start
+        result.__dict__["_target_tets"] = tets
+        d = result.diagnostics
+        d["sizes"]["target_tet_vertices"], d["sizes"]["target_tets"] = tets.n_vertices, tets.n_tets
+        d["cache_hits"] = hits + d["cache_hits"]
+        start = time.perf_counter()
+        volume_map, how = _volume_map_stage(result.source_tets, tets, result.transferred_volume, self.options)
+        result.__dict__["_volume_map"] = volume_map
+        if how:
+            d["volume_map"] = how
+        d["timings"].update(target_tetrahedralize_on_demand=round(seconds, 4),
+                            volume_map=round(time.perf_counter() - start, 4))
+
+
 @dataclass(eq=False)
 class MatchResult:
     """What :func:`match` computed.
@@ -439,11 +476,14 @@ class MatchResult:
     source_surface_map : (n_source_surface,) int ndarray
         The other direction: for each source surface vertex, a target surface vertex.
     volume_map : (n_target_tet,) int ndarray or None
-        The same for tet vertices (None when ``space="surface"``).
+        The same for tet vertices: for each target tet vertex a source tet vertex (None for surface
+        correspondences without ``transfer_volume``; for two surfaces read off the placed volume, and with
+        :attr:`MatchOptions.defer_target_volume` computed when first read, which tetrahedralises the target then).
     C : (k_final, k_final) float ndarray
         Functional map from source to target functions (``C_12`` convention).
     C_init : (k_init, k_init) float ndarray
     source_tets, target_tets : TetMesh or None
+        ``target_tets`` likewise made when first read under :attr:`MatchOptions.defer_target_volume`.
     source_surface, target_surface : TriMesh
     source_basis, target_basis : Basis
         The bases ZoomOut worked in. The target's is taken at the source's size (:meth:`core.basis.Basis.scaled`
@@ -475,11 +515,11 @@ class MatchResult:
 
     surface_map: np.ndarray
     source_surface_map: np.ndarray
-    volume_map: np.ndarray | None
+    volume_map: np.ndarray | None = field(repr=False)  # repr must not tetrahedralise a deferred target
     C: np.ndarray
     C_init: np.ndarray
     source_tets: TetMesh | None
-    target_tets: TetMesh | None
+    target_tets: TetMesh | None = field(repr=False)
     source_surface: TriMesh
     target_surface: TriMesh
     source_basis: Basis
@@ -491,6 +531,7 @@ class MatchResult:
     diagnostics: dict
     lbo_bases: tuple | None = None
     _precise: dict = field(default_factory=dict, repr=False)
+    _pending_target_volume: _PendingTargetVolume | None = field(default=None, repr=False)
 
     def _surface_functions(self) -> tuple[np.ndarray, np.ndarray]:
         k2, k1 = self.C.shape
@@ -518,6 +559,28 @@ class MatchResult:
             self._precise["source"] = vertex_to_point_map(self.C.T, phi2, phi1, self.target_surface,
                                                           self.source_surface_map)
         return self._precise["source"]
+
+
+def _deferred(name: str, doc: str) -> property:
+    """A :class:`MatchResult` attribute that a deferred target volume (:class:`_PendingTargetVolume`) fills on
+    first read."""
+    slot = f"_{name}"
+
+    def read(self: MatchResult):
+        pending = self.__dict__.get("_pending_target_volume")
+        if self.__dict__.get(slot) is None and pending is not None:
+            pending.complete(self)
+            self._pending_target_volume = None
+        return self.__dict__.get(slot)
+
+    def write(self: MatchResult, value) -> None:
+        self.__dict__[slot] = value
+
+    return property(read, write, doc=doc)
+
+
+MatchResult.volume_map = _deferred("volume_map", "For each target tet vertex a source tet vertex, or None.")
+MatchResult.target_tets = _deferred("target_tets", "The target's tet mesh, or None.")
 
 
 def main_part(domain: TriMesh) -> np.ndarray:
@@ -700,6 +763,7 @@ def match(
     """
     given = options or MatchOptions()
     options = given.validated()
+    callers_cache = cache  # a deferred target volume keeps only this one (not the match's own) alive
     # the surface correspondence needs no tets: fTetWild runs meanwhile, in its child processes
     background = options.transfer_volume and options.space == "surface" and isinstance(source, TriMesh) \
         and isinstance(target, TriMesh)
@@ -713,7 +777,9 @@ def match(
         return _match_on_proxies(source, target, given, options, report, cache, wall)
     if background:
         blas_controller()  # before any thread starts (see there)
-    volumes = _BackgroundTetrahedralization([source, target], options, cancel, cache) if background else None
+    deferred = background and options.defer_target_volume
+    volumes = _BackgroundTetrahedralization([source] if deferred else [source, target], options, cancel, cache) \
+        if background else None
     try:
         # one BLAS thread while fTetWild runs beside: OpenBLAS's idle threads spin between calls and took the
         # cores the background's children (at a lower priority) were waiting for (docs/matching.md, session 33)
@@ -737,10 +803,12 @@ def match(
                 report.sub(0.9, 1.0))
             result.diagnostics.update(placed)
             result.diagnostics["timings"]["transfer_volume"] = round(time.perf_counter() - start, 4)
-            if volumes is not None:
+            if deferred:
+                result._pending_target_volume = _PendingTargetVolume(target, options, callers_cache)
+            elif volumes is not None:
                 report(0.99, "waiting for the target's tetrahedralisation")
                 volumes.collect_into(result, 1)
-            if result.volume_map is None:
+            if not deferred and result.volume_map is None:
                 start = time.perf_counter()
                 result.volume_map, how = _volume_map_stage(result.source_tets, result.target_tets,
                                                            result.transferred_volume, options)
@@ -1670,12 +1738,12 @@ def _landmark_features(lbos: list, embeddings: list, landmarks: np.ndarray | Non
 
 
 class _BackgroundTetrahedralization:
-    """Both shapes tetrahedralised in threads (each fTetWild in its own child process) while the caller
-    computes the surface correspondence; :meth:`stop` ends the children when the caller fails or is
-    cancelled. The children run at a lower CPU priority: the correspondence, which the rest waits for, goes
-    first, and fTetWild takes the cores it leaves idle (a dense one-to-one round's solver uses one). Each
-    shape's tets are collected on their own, so the placement (source tets only) can start while the
-    target's are still being made."""
+    """The source, or both shapes, tetrahedralised in threads (each fTetWild in its own child process, one fTetWild
+    thread each on 2 cores either way) while the caller computes the surface correspondence; :meth:`stop` ends the
+    children when the caller fails or is cancelled. The children run at a lower CPU priority: the correspondence,
+    which the rest waits for, goes first, and fTetWild takes the cores it leaves idle (a dense one-to-one round's
+    solver uses one). Each shape's tets are collected on their own, so the placement (source tets only) can start
+    while the target's are still being made."""
 
     def __init__(self, surfaces: list, options: MatchOptions, cancel: CancelFlag, cache) -> None:
         self._stop = threading.Event()
@@ -1698,7 +1766,7 @@ class _BackgroundTetrahedralization:
             self._seconds[i] = time.perf_counter() - start
 
         self._threads = [threading.Thread(target=run, args=(i,), name=f"volfmaps-tetrahedralize-{i}", daemon=True)
-                         for i in (0, 1)]
+                         for i in range(len(surfaces))]
         for thread in self._threads:
             thread.start()
 

@@ -72,11 +72,15 @@ def test_match_runs_its_background_ftetwild_at_low_priority(monkeypatch):
     monkeypatch.setattr(tetrahedralization, "_run_ftetwild", recording)
     sphere = icosphere(2)
     ellipsoid = type(sphere)(sphere.vertices * [1.2, 1.0, 0.8], sphere.faces)
-    r = match(sphere, ellipsoid, MatchOptions(n_eigen=30, k_final=20, preset="draft"))
+    r = match(sphere, ellipsoid, MatchOptions(n_eigen=30, k_final=20, preset="draft", defer_target_volume=False))
     assert r.transferred_volume is not None and r.diagnostics["timings"]["tetrahedralize_overlapped"]
     assert seen == [tetrahedralization.LOW_PRIORITY_NICENESS] * 2
     tetrahedralization.tetrahedralize(sphere, "draft")
     assert seen[-1] == 0
+    seen.clear()
+    deferred = match(sphere, ellipsoid, MatchOptions(n_eigen=30, k_final=20, preset="draft"))
+    assert seen == [tetrahedralization.LOW_PRIORITY_NICENESS]  # the source's, beside the correspondence
+    assert deferred.volume_map is not None and seen[-1] == 0  # the target's when asked for, nothing to run beside
 
 
 def test_the_placement_starts_while_the_targets_tets_are_still_made(monkeypatch):
@@ -104,7 +108,7 @@ def test_the_placement_starts_while_the_targets_tets_are_still_made(monkeypatch)
 
     monkeypatch.setattr(pipeline, "_tetrahedralize_shape", target_waits)
     monkeypatch.setattr(pipeline, "_place_stage", recording)
-    r = match(sphere, ellipsoid, MatchOptions(n_eigen=30, k_final=20, preset="draft"))
+    r = match(sphere, ellipsoid, MatchOptions(n_eigen=30, k_final=20, preset="draft", defer_target_volume=False))
     assert waited == [True] and target_missing == [True]
     assert r.target_tets is not None and r.volume_map.shape == (r.target_tets.n_vertices,)
     assert r.diagnostics["flipped_tets"] == 0 and r.diagnostics["sizes"]["target_tets"] == r.target_tets.n_tets
