@@ -786,7 +786,7 @@ def match(
         with blas_threads(1 if volumes is not None else None):
             start = time.perf_counter()
             result, options = _estimate(source, target, options, given.k_init is None, report.sub(0.0, 0.75),
-                                        cache)
+                                        cache, _side_by_side() if volumes is not None else 1)
             result.diagnostics["timings"]["all_candidates"] = round(time.perf_counter() - start, 4)
             _refine_one_to_one(result, options, report.sub(0.75, 0.9))
             _cover_source(result, options, report, 0.9)
@@ -1114,7 +1114,8 @@ def _cover_source(result: MatchResult, options: MatchOptions, report: Reporter, 
     d["timings"]["full_coverage"] = d["full_coverage"]["seconds"]
 
 
-def _estimate(source, target, options: MatchOptions, automatic_size: bool, report: Reporter, cache) -> tuple:
+def _estimate(source, target, options: MatchOptions, automatic_size: bool, report: Reporter, cache,
+              side_by_side: int = 1) -> tuple:
     """The correspondence (no placement yet): one estimate, or for automatic matching the best of several.
 
     With ``multi_start`` and an automatic ``k_init``, initial maps of each size in :data:`MULTI_START_SIZES` are
@@ -1126,6 +1127,9 @@ def _estimate(source, target, options: MatchOptions, automatic_size: bool, repor
     (``docs/matching.md``). Where the source has rigid symmetries, each candidate's twin nearest the spatial map
     is ranked too (:attr:`MatchOptions.symmetric_starts`). A map that still looks mirrored, automatic or from
     landmarks, is matched again with ``k_init`` at least 40 and the orientation term (``retry_mirrored``).
+    With ``side_by_side`` > 1 the candidates are refined in that many threads at once; each
+    candidate is computed as it would be alone, so the result is the same (run it so only under a BLAS limit of
+    one thread, where the number of threads cannot change a product's rounding).
 
     Returns
     -------
@@ -1167,7 +1171,9 @@ def _estimate(source, target, options: MatchOptions, automatic_size: bool, repor
             opts = replace(opts, zoomout="fast", fast_samples=DRAFT_SAMPLES)
         return once(opts, message, start_map)
 
-    candidates = [(o, ranked(o, f"initial map {_start_name(o)}: ")) for o in starts]
+    candidates = list(zip(starts, _side_by_side_results(
+        [lambda o=o: ranked(o, f"initial map {_start_name(o)}: ") for o in starts],
+        [o.initial_map == "registered" for o in starts], side_by_side)))
     names = [_start_name(o) for o in starts]
 
     def share(r: MatchResult) -> float:  # a collapsed map (nan: no face keeps a proper image) counts as mirrored
@@ -1233,6 +1239,20 @@ def _estimate(source, target, options: MatchOptions, automatic_size: bool, repor
     kept.diagnostics["total_seconds"] = round(first.diagnostics["total_seconds"]
                                               + second.diagnostics["total_seconds"], 3)
     return kept, kept_options
+
+
+def _side_by_side_results(tasks: list, long: list, threads: int) -> list:
+    """``[task() for task in tasks]``, in ``threads`` threads when more than one: the first task first (what the
+    candidates share, the bases and descriptors, is computed once under the cache's locks; the others wait for it),
+    then the ``long`` ones (the registration, about 2 s at FAUST size), then the rest, so the threads end together."""
+    if threads <= 1 or len(tasks) <= 1:
+        return [task() for task in tasks]
+    from concurrent.futures import ThreadPoolExecutor
+
+    order = [0] + [i for i in range(1, len(tasks)) if long[i]] + [i for i in range(1, len(tasks)) if not long[i]]
+    with ThreadPoolExecutor(max_workers=threads, thread_name_prefix="volfmaps-candidate") as pool:
+        futures = {i: pool.submit(tasks[i]) for i in order}
+        return [futures[i].result() for i in range(len(tasks))]
 
 
 def _prefer_registration(names: list, results: list, rank, mirrored, scores: list | None = None,
@@ -1807,6 +1827,16 @@ def _eigenbases(domains: list, n_eigen: int, options: MatchOptions, report: Repo
     with ThreadPoolExecutor(max_workers=2) as pool:
         futures = [pool.submit(one, i) for i in (0, 1)]
         return [f.result() for f in futures]
+
+
+def _side_by_side() -> int:
+    """Candidates :func:`match` refines at once beside the background tetrahedralisation: the cores this process
+    may use, at most 2 (each candidate then runs on one BLAS thread)."""
+    try:
+        cores = len(os.sched_getaffinity(0))
+    except AttributeError:  # macOS, Windows
+        cores = os.cpu_count() or 1
+    return max(1, min(2, cores))
 
 
 def ftetwild_threads(concurrent: int) -> int:

@@ -254,3 +254,42 @@ def test_candidates_are_ranked_on_drafts_and_the_kept_one_is_polished_at_full_re
     assert not np.array_equal(drafted.surface_map, full.surface_map)  # polished, not refined again from C_init
     assert _error(drafted, source, truth) < 1.1 * _error(full, source, truth)  # 0.0208 against 0.0209
     assert _error(drafted, source, truth) < 0.025
+
+
+def test_candidates_refined_side_by_side_give_the_map_refined_one_after_another(source, monkeypatch):
+    """Beside the background tetrahedralisation the candidates are refined two at a time, each on one BLAS thread:
+    the kept candidate, every score and the map are those of refining them one after another, bit for bit."""
+    import core.pipeline
+
+    target, _ = _target(source, limb_length=1.3)
+    options = MatchOptions(preset="draft")
+    results = {}
+    for threads in (1, 2):
+        monkeypatch.setattr(core.pipeline, "_side_by_side", lambda threads=threads: threads)
+        results[threads] = match(source[0], target, options, cache={})
+    one, two = results[1], results[2]
+    assert len(one.diagnostics["initial_map_selection"]) >= 5
+    assert one.diagnostics["initial_map_selection"] == two.diagnostics["initial_map_selection"]
+    assert one.diagnostics["initial_map_kept"] == two.diagnostics["initial_map_kept"]
+    np.testing.assert_array_equal(one.surface_map, two.surface_map)
+    np.testing.assert_array_equal(one.C, two.C)
+
+
+def test_side_by_side_results_keep_the_order_and_raise_the_first_error():
+    from core.pipeline import _side_by_side_results
+
+    seen = []
+
+    def task(i):
+        def run():
+            seen.append(i)
+            if i == 3:
+                raise ValueError("three")
+            return i * i
+        return run
+
+    assert _side_by_side_results([task(i) for i in range(3)], [False, True, False], 2) == [0, 1, 4]
+    assert sorted(seen) == [0, 1, 2]
+    with pytest.raises(ValueError, match="three"):
+        _side_by_side_results([task(i) for i in range(5)], [False] * 5, 2)
+    assert _side_by_side_results([task(0), task(2)], [False, False], 1) == [0, 4]
