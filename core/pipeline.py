@@ -1829,14 +1829,18 @@ def _eigenbases(domains: list, n_eigen: int, options: MatchOptions, report: Repo
         return [f.result() for f in futures]
 
 
+def _usable_cores() -> int:
+    """The cores this process may use."""
+    try:
+        return max(1, len(os.sched_getaffinity(0)))
+    except AttributeError:  # macOS, Windows
+        return os.cpu_count() or 1
+
+
 def _side_by_side() -> int:
     """Candidates :func:`match` refines at once beside the background tetrahedralisation: the cores this process
     may use, at most 2 (each candidate then runs on one BLAS thread)."""
-    try:
-        cores = len(os.sched_getaffinity(0))
-    except AttributeError:  # macOS, Windows
-        cores = os.cpu_count() or 1
-    return max(1, min(2, cores))
+    return min(2, _usable_cores())
 
 
 def ftetwild_threads(concurrent: int) -> int:
@@ -1846,11 +1850,7 @@ def ftetwild_threads(concurrent: int) -> int:
     and 7.9-9.7 s with one (``docs/tetrahedralization.md``). Two children with all cores each contend for them,
     and beside :func:`match`'s surface correspondence every CPU second counts: the match is CPU-bound.
     """
-    try:
-        cores = len(os.sched_getaffinity(0))
-    except AttributeError:  # macOS, Windows
-        cores = os.cpu_count() or 1
-    return max(1, cores // max(1, int(concurrent)))
+    return max(1, _usable_cores() // max(1, int(concurrent)))
 
 
 def _tetrahedralize_shape(surface: TriMesh, options: MatchOptions, report: Reporter, cache, hits: list, threads: int,
