@@ -1058,9 +1058,10 @@ SYMMETRIC_START_SIZE = 20
 #: pairs, for 2 searches of all vertices instead of 22); 0 ranks full maps.
 DRAFT_SAMPLES = 1500
 #: Targets whose ZoomOut runs on at most this many times :data:`DRAFT_SAMPLES` vertices are ranked on full maps: their
-#: drafts cost nearly a full ZoomOut, and the kept one's would be paid twice (FAUST's tet pair, 2,204 boundary
-#: vertices: the same map, 107 s against 104 s).
-DRAFT_MIN_SHARE = 1.5
+#: drafts cost nearly a full ZoomOut (FAUST's tet pair, 2,204 boundary vertices: the same map, 107 s against 104 s).
+#: 1.5 until session 38: FAUST's tet pair has 2,200-2,300 boundary vertices as fTetWild draws them, so some draws
+#: were drafted and others not; at 1.9 (2,850) none is.
+DRAFT_MIN_SHARE = 1.9
 
 #: Sizes of the volume's initial maps behind :attr:`MatchOptions.volume_start`'s candidates; the surface basis
 #: takes the volume's map at the same size.

@@ -438,7 +438,9 @@ def test_surface_matching_by_default_also_places_the_volume(scene, ext):
     sid = np.zeros(len(tgt.data.vertices), dtype=np.int32)
     tgt.data.attributes["volfmaps_source_vertex"].data.foreach_get("value", sid)
     assert np.array_equal(sid, np.arange(len(tgt.data.vertices)))  # same sphere, identity correspondence
-    assert json.loads(scene.volfmaps.last_report)["sizes"]["target_tet_vertices"] > 0
+    sizes = json.loads(scene.volfmaps.last_report)["sizes"]
+    assert sizes["source_tet_vertices"] > 0  # the source's volume was made and placed
+    assert sizes["target_tet_vertices"] is None  # the target's is made only when its volume map is asked for
     assert bpy.ops.volfmaps.transfer_volume.poll()
     co = np.zeros(len(src.data.vertices) * 3, dtype=np.float32)
     src.data.vertices.foreach_get("co", co)
