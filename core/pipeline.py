@@ -451,17 +451,12 @@ class _PendingTargetVolume:
         tets, _ = _tetrahedralize_shape(self.target, self.options, Reporter(None, None), self.cache, hits,
                                         ftetwild_threads(1))
         seconds = time.perf_counter() - start
-        result.__dict__["_target_tets"] = tets
+        result.target_tets = tets
         d = result.diagnostics
         d["sizes"]["target_tet_vertices"], d["sizes"]["target_tets"] = tets.n_vertices, tets.n_tets
         d["cache_hits"] = hits + d["cache_hits"]
-        start = time.perf_counter()
-        volume_map, how = _volume_map_stage(result.source_tets, tets, result.transferred_volume, self.options)
-        result.__dict__["_volume_map"] = volume_map
-        if how:
-            d["volume_map"] = how
-        d["timings"].update(target_tetrahedralize_on_demand=round(seconds, 4),
-                            volume_map=round(time.perf_counter() - start, 4))
+        d["timings"]["target_tetrahedralize_on_demand"] = round(seconds, 4)
+        _read_off_volume_map(result, self.options)
 
 
 @dataclass(eq=False)
@@ -809,12 +804,7 @@ def match(
                 report(0.99, "waiting for the target's tetrahedralisation")
                 volumes.collect_into(result, 1)
             if not deferred and result.volume_map is None:
-                start = time.perf_counter()
-                result.volume_map, how = _volume_map_stage(result.source_tets, result.target_tets,
-                                                           result.transferred_volume, options)
-                if how:
-                    result.diagnostics["volume_map"] = how
-                result.diagnostics["timings"]["volume_map"] = round(time.perf_counter() - start, 4)
+                _read_off_volume_map(result, options)
     finally:
         if volumes is not None:
             volumes.stop()
@@ -1746,6 +1736,17 @@ def _volume_map_stage(source_tets: TetMesh, target_tets: TetMesh, placed: TetMes
         return (nearby_assignment(target_tets.vertices, placed.vertices),
                 "one-to-one with the placed volume (core.bijective.nearby_assignment)")
     return volume_map_from_placement(target_tets, placed), None
+
+
+def _read_off_volume_map(result: MatchResult, options: MatchOptions) -> None:
+    """``result.volume_map`` from its placed volume and target tets (:func:`_volume_map_stage`), with what made it
+    one-to-one and its time in the diagnostics."""
+    start = time.perf_counter()
+    result.volume_map, how = _volume_map_stage(result.source_tets, result.target_tets, result.transferred_volume,
+                                               options)
+    if how:
+        result.diagnostics["volume_map"] = how
+    result.diagnostics["timings"]["volume_map"] = round(time.perf_counter() - start, 4)
 
 
 def _landmark_features(lbos: list, embeddings: list, landmarks: np.ndarray | None, weight: float) -> list:
